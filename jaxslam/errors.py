@@ -1,0 +1,67 @@
+"""Named exceptions raised at the host-side boundary (file readers, drivers, CLI, constructors).
+
+Kernels under ``jit`` never raise: they report problems in their result/info pytrees, and the
+host-side wrappers turn those reports into these exceptions when asked to.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+__all__ = [
+    "JaxSlamError",
+    "DataFormatError",
+    "DataNotFoundError",
+    "ConfigError",
+    "ConvergenceError",
+    "RPLidarError",
+    "RPLidarTimeout",
+    "RPLidarProtocolError",
+]
+
+
+class JaxSlamError(Exception):
+    """Base class of every exception that jaxslam raises on purpose."""
+
+
+class DataFormatError(JaxSlamError, ValueError):
+    """A file (or stream) does not hold what its format promises.
+
+    Attributes:
+        path: the file that was being read (``None`` for in-memory streams).
+        line: 1-based line number of the offending record (``None`` when not line-based).
+        reason: what was wrong, in words.
+    """
+
+    def __init__(self, path: str | Path | None, line: int | None, reason: str):
+        self.path = None if path is None else str(path)
+        self.line = line
+        self.reason = reason
+        where = self.path if self.path is not None else "<stream>"
+        if line is not None:
+            where = f"{where}:{line}"
+        super().__init__(f"{where}: {reason}")
+
+
+class DataNotFoundError(JaxSlamError, FileNotFoundError):
+    """A data file that a loader, test or benchmark needs is absent."""
+
+
+class ConfigError(JaxSlamError, ValueError):
+    """A configuration or parameter value is invalid (e.g. a non-positive noise, zero capacity)."""
+
+
+class ConvergenceError(JaxSlamError, RuntimeError):
+    """A solver did not converge and the caller asked for an exception (``throw=True``)."""
+
+
+class RPLidarError(JaxSlamError):
+    """Base class of RPLIDAR driver errors."""
+
+
+class RPLidarTimeout(RPLidarError, TimeoutError):
+    """The device did not send what was expected in time."""
+
+
+class RPLidarProtocolError(RPLidarError):
+    """The device sent bytes that do not follow the protocol."""

@@ -1,0 +1,43 @@
+"""Shared test set-up.
+
+- x64 is enabled here, for the tests (never at import of the library): float64 tests compare with
+  GTSAM / small_gicp / NumPy references; float32 tests pass float32 inputs explicitly and check
+  that the output dtype follows.
+- ``data_file(*parts)`` returns the path of a shared data file, skipping with a clear reason when it
+  is absent, or failing when ``JAXSLAM_REQUIRE_DATA=1`` (CI).
+- A persistent compilation cache under ``.jax_cache`` makes repeated local runs faster.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+import pytest
+
+jax.config.update("jax_enable_x64", True)
+jax.config.update("jax_platforms", "cpu")
+_cache = Path(__file__).resolve().parent.parent / ".jax_cache"
+jax.config.update("jax_compilation_cache_dir", str(_cache))
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+from jaxslam.data import data_path, require_data  # noqa: E402
+from jaxslam.errors import DataNotFoundError  # noqa: E402
+
+
+def _get_data(*parts: str) -> Path:
+    try:
+        return data_path(*parts)
+    except DataNotFoundError as e:
+        if require_data():
+            pytest.fail(f"JAXSLAM_REQUIRE_DATA=1 and a data file is missing: {e}")
+        pytest.skip(f"data not available: {e}")
+
+
+@pytest.fixture(scope="session")
+def data_file():
+    """``data_file("ekf", "utias_mrclam", "MRCLAM_Dataset1")`` -> Path (skip/fail when absent)."""
+    return _get_data

@@ -1,0 +1,75 @@
+"""The package skeleton: data helper, errors, CLI discovery."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import jaxslam
+from jaxslam import data as jdata
+from jaxslam.errors import DataFormatError, DataNotFoundError
+
+
+def test_data_root_env(tmp_path, monkeypatch):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "f.txt").write_text("x")
+    monkeypatch.setenv("JAXSLAM_DATA", str(tmp_path))
+    assert jdata.data_root() == tmp_path.resolve()
+    assert jdata.data_path("a", "f.txt").read_text() == "x"
+    assert jdata.data_available("a", "f.txt")
+    assert not jdata.data_available("a", "missing.txt")
+    with pytest.raises(DataNotFoundError, match="missing.txt"):
+        jdata.data_path("a", "missing.txt")
+
+
+def test_data_root_missing(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXSLAM_DATA", str(tmp_path / "nope"))
+    with pytest.raises(DataNotFoundError, match="JAXSLAM_DATA"):
+        jdata.data_root()
+
+
+def test_require_data_flag(monkeypatch):
+    monkeypatch.setenv("JAXSLAM_REQUIRE_DATA", "1")
+    assert jdata.require_data()
+    monkeypatch.setenv("JAXSLAM_REQUIRE_DATA", "0")
+    assert not jdata.require_data()
+
+
+def test_data_format_error_names_file_and_line():
+    e = DataFormatError("/x/y.dat", 12, "expected 4 columns, found 3")
+    assert str(e) == "/x/y.dat:12: expected 4 columns, found 3"
+    assert e.path == "/x/y.dat" and e.line == 12
+    assert isinstance(e, ValueError)
+
+
+def test_lazy_subpackages():
+    assert jaxslam.geometry.wrap_angle is not None
+    with pytest.raises(AttributeError):
+        jaxslam.does_not_exist  # noqa: B018
+
+
+def test_import_does_not_enable_x64():
+    code = "import jaxslam, jaxslam.ekf, jax; print(jax.config.jax_enable_x64)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_cli_help_lists_subcommands():
+    out = subprocess.run(
+        [sys.executable, "-m", "jaxslam.cli.main", "--help"], capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr
+    for cmd in ("demo", "ekf"):
+        assert cmd in out.stdout
+
+
+def test_summary_jsonable(tmp_path):
+    import numpy as np
+
+    from jaxslam.cli._common import write_summary
+
+    p = write_summary(tmp_path, {"a": np.float32(1.5), "b": np.arange(3), "c": float("nan")})
+    assert json.loads(p.read_text()) == {"a": 1.5, "b": [0, 1, 2], "c": None}
