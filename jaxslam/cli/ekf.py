@@ -1,0 +1,176 @@
+"""``jaxslam ekf``: EKF-SLAM on the simulated cloister (Monte Carlo) or on UTIAS / Victoria Park."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from jaxslam.cli._common import fail, prepare_out, progress, write_summary
+from jaxslam.errors import ConfigError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("ekf", help="EKF-SLAM: simulated Monte Carlo, UTIAS MRCLAM or Victoria Park")
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", choices=["sim", "utias", "victoria"], default="sim")
+    p.add_argument("--robot", type=int, default=1, help="UTIAS robot number (1-5; 1 and 2 are shared)")
+    p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs (sim)")
+    p.add_argument("--steps", type=int, default=200, help="steps per simulated run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--max-range", type=float, default=float("inf"), help="sensor range limit (sim), metres")
+    p.add_argument("--t-end", type=float, default=None, help="stop the real-data run at this time (s)")
+    p.add_argument("--out", required=True, help="output folder")
+
+
+def run(args) -> int:
+    if args.runs < 1:
+        return fail("--runs must be >= 1")
+    if args.steps < 1:
+        return fail("--steps must be >= 1")
+    out = prepare_out(args.out)
+    if args.dataset == "sim":
+        summary = run_sim(out, runs=args.runs, steps=args.steps, seed=args.seed, max_range=args.max_range)
+    elif args.dataset == "utias":
+        summary = run_utias_cli(out, robot=args.robot, t_end=args.t_end)
+    else:
+        summary = run_victoria_cli(out, t_end=args.t_end)
+    write_summary(out, summary)
+    return 0
+
+
+def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("inf")) -> dict:
+    import jax
+    import numpy as np
+
+    from jaxslam.ekf.state import EkfParams, landmark_estimates
+    from jaxslam.pipelines.ekf_slam import default_config, monte_carlo, nees_in_band_fraction, run_simulated
+    from jaxslam.plot.ekf import plot_nees, plot_slam_map
+    from jaxslam.sim.worlds import CloisterScenario
+
+    jax.config.update("jax_enable_x64", True)
+    try:
+        sc = CloisterScenario(steps=steps, max_range=max_range)
+    except ConfigError as e:
+        raise ConfigError(f"invalid scenario: {e}") from e
+    params = EkfParams.from_std(sc.q, sc.s)
+    cfg = default_config(sc)
+    key = jax.random.PRNGKey(seed)
+    st, info, sim = run_simulated(key, params, sc, cfg)
+    lm, covs, mask = (np.asarray(a) for a in landmark_estimates(st))
+    plot_slam_map(
+        out / "ekf_map.png", true_traj=np.asarray(sim.truth), est_traj=np.asarray(info.pose),
+        true_landmarks=np.asarray(sim.landmarks), est_landmarks=lm, est_landmark_covs=covs, mask=mask,
+        est_pose_cov=np.asarray(st.P[:3, :3]), title=f"EKF-SLAM, cloister world, {steps} steps",
+    )
+    bar = progress(total=runs, desc=f"Monte Carlo ({runs} runs, one jitted call)")
+    t0 = time.perf_counter()
+    mc = monte_carlo(jax.random.fold_in(key, 1), runs, params, sc, cfg)
+    jax.block_until_ready(mc)
+    elapsed = time.perf_counter() - t0
+    bar.update(runs)
+    bar.close()
+    frac, avg, band = nees_in_band_fraction(np.asarray(mc.nees))
+    plot_nees(out / "nees.png", avg, band, runs, frac)
+    return {
+        "dataset": "sim",
+        "runs": runs,
+        "steps": steps,
+        "landmarks": int(st.n),
+        "nees_in_band_fraction": frac,
+        "nees_band": list(band),
+        "mean_nees": float(np.nanmean(avg)),
+        "mean_landmark_rmse_m": float(np.mean(mc.landmark_rmse)),
+        "mean_final_position_error_m": float(np.mean(np.linalg.norm(np.asarray(mc.final_pose_error)[:, :2], axis=1))),
+        "monte_carlo_time_s": elapsed,
+    }
+
+
+def run_utias_cli(out, *, robot: int, t_end) -> dict:
+    from jaxslam.data import data_path
+    from jaxslam.pipelines.ekf_datasets import run_utias
+    from jaxslam.plot.ekf import plot_trajectories
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    folder = data_path("ekf", "utias_mrclam", "MRCLAM_Dataset1")
+    bar = progress(total=75000, desc=f"UTIAS robot {robot}")
+    last = [0]
+
+    def cb(n):
+        bar.update(n - last[0])
+        last[0] = n
+
+    r = run_utias(folder, robot, t_end=t_end, callback=cb, chunk=15000)
+    bar.close()
+    plot_trajectories(
+        out / "utias_trajectories.png",
+        {"Vicon": r.truth, "EKF-SLAM": r.estimate, "dead reckoning": r.odometry},
+        landmarks={"landmarks (Vicon)": r.landmark_truth, "landmarks (EKF)": r.landmark_estimates},
+        title=f"UTIAS MRCLAM 1, robot {robot}: ATE {r.ate_m:.2f} m vs odometry {r.odometry_ate_m:.2f} m",
+    )
+    return {
+        "dataset": "utias",
+        "robot": robot,
+        "steps": r.steps,
+        "landmarks": r.landmarks,
+        "ate_m": r.ate_m,
+        "ate_aligned_m": r.ate_aligned_m,
+        "odometry_ate_m": r.odometry_ate_m,
+        "landmark_rmse_m": r.landmark_rmse_m,
+        "landmark_rmse_assigned_m": r.landmark_rmse_assigned_m,
+        "n_assoc": r.n_assoc,
+        "n_rejected": r.n_rejected,
+    }
+
+
+def run_victoria_cli(out, *, t_end) -> dict:
+    from jaxslam.data import data_path
+    from jaxslam.pipelines.ekf_datasets import run_victoria
+    from jaxslam.plot.ekf import plot_trajectories
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    folder = data_path("ekf", "victoria_park")
+    bar = progress(desc="Victoria Park steps")
+    last = [0]
+
+    def cb(n):
+        bar.update(n - last[0])
+        last[0] = n
+
+    r = run_victoria(folder, t_end=t_end, callback=cb)
+    bar.close()
+    from jaxslam.pipelines.ekf_datasets import align_2d, _interp_xy
+
+    est_gps = _interp_xy(r.times, r.estimate, r.gps[:, 0])
+    R, t = align_2d(est_gps, r.gps[:, 1:3])
+    plot_trajectories(
+        out / "victoria_trajectories.png",
+        {"EKF-SLAM (aligned to GPS)": r.estimate[:, :2] @ R.T + t, "dead reckoning (aligned)": _aligned(r.odometry, r.times, r.gps)},
+        landmarks={"GPS": r.gps[:, 1:3], "trees (EKF)": r.landmark_estimates @ R.T + t},
+        title=f"Victoria Park: RMSE vs GPS {r.rmse_gps_m:.2f} m, {r.landmarks} landmarks",
+    )
+    return {
+        "dataset": "victoria",
+        "steps": r.steps,
+        "landmarks": r.landmarks,
+        "overflow": r.overflow,
+        "rmse_gps_m": r.rmse_gps_m,
+        "odometry_rmse_gps_m": r.odometry_rmse_gps_m,
+        "duration_s": r.duration_s,
+        "n_assoc": r.n_assoc,
+        "n_rejected": r.n_rejected,
+    }
+
+
+def _aligned(traj, times, gps):
+    from jaxslam.pipelines.ekf_datasets import _interp_xy, align_2d
+
+    R, t = align_2d(_interp_xy(times, traj, gps[:, 0]), gps[:, 1:3])
+    return traj[:, :2] @ R.T + t

@@ -1,0 +1,264 @@
+"""``jaxslam lidar ...``: emulate an RPLIDAR A1, record and replay scans, calibration report.
+
+Heavy imports happen inside the handlers so that ``jaxslam --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("lidar", help="RPLIDAR A1: emulate, record, replay, calibrate")
+    sub = p.add_subparsers(dest="lidar_command", metavar="ACTION")
+
+    e = sub.add_parser("emulate", help="serve a fake RPLIDAR A1 on a pty; prints the port first")
+    e.add_argument(
+        "--faults",
+        type=float,
+        default=0.0,
+        help="byte corruption rate (drops rate/10, stalls, stale bytes)",
+    )
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--no-delay", action="store_true", help="send as fast as the client reads")
+    e.add_argument("--max-packets", type=int, default=None)
+    e.add_argument(
+        "--out", default=None, help="folder for summary.json and a PNG of the world on exit"
+    )
+    e.set_defaults(func=run_emulate)
+
+    r = sub.add_parser("record", help="record scans from a device into an .npz")
+    r.add_argument("--port", required=True)
+    r.add_argument("--baudrate", type=int, default=115200)
+    r.add_argument("--scans", type=int, default=10)
+    r.add_argument("--express", action="store_true")
+    r.add_argument(
+        "--extrapolate",
+        action="store_true",
+        help="express: decode a capsule whose successor was lost with the last angle step",
+    )
+    r.add_argument("--motor", choices=["dtr", "pwm", "both", "none"], default="dtr")
+    r.add_argument("--timeout", type=float, default=2.0)
+    r.add_argument("--out", required=True, help="FILE.npz (summary.json and a PNG go beside it)")
+    r.set_defaults(func=run_record)
+
+    y = sub.add_parser("replay", help="plot a recording")
+    y.add_argument("file")
+    y.add_argument("--out", required=True)
+    y.set_defaults(func=run_replay)
+
+    c = sub.add_parser("calibrate", help="compare sensor readings with reference measurements")
+    c.add_argument("reference")
+    c.add_argument("--tol-angle", type=float, default=0.5, help="degrees")
+    c.add_argument("--tol-distance", type=float, default=5.0, help="millimetres")
+    c.add_argument(
+        "--step", type=float, default=100.0, help="nominal step between distance sets (mm)"
+    )
+    c.add_argument("--out", required=True)
+    c.set_defaults(func=run_calibrate)
+
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_emulate(args: argparse.Namespace) -> int:
+    import signal
+    import sys
+    import threading
+
+    from jaxslam.errors import ConfigError
+    from jaxslam.io.rplidar_emulator import Faults, RPLidarEmulator
+
+    if not 0.0 <= args.faults <= 1.0:
+        raise ConfigError(f"--faults must be in [0, 1], got {args.faults}")
+    emu = RPLidarEmulator(
+        seed=args.seed,
+        faults=Faults.from_rate(args.faults),
+        realtime=not args.no_delay,
+        max_packets=args.max_packets,
+    )
+    done = threading.Event()
+
+    def _stop(*_):
+        done.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    port = emu.start()
+    print(port, flush=True)
+    try:
+        while not done.wait(0.2):
+            if emu.error is not None:
+                break
+    finally:
+        emu.stop()
+    if args.out:
+        from jaxslam.cli._common import prepare_out, write_summary
+        from jaxslam.plot.lidar import plot_world
+
+        out = prepare_out(args.out)
+        log = emu.log
+        png = plot_world(emu.world.segments, emu.world.pose, None, out / "world.png")
+        write_summary(
+            out,
+            {
+                "port": port,
+                "seed": args.seed,
+                "faults": args.faults,
+                "packets": log.packets,
+                "bytes_written": log.bytes_written,
+                "bytes_corrupted": log.bytes_corrupted,
+                "bytes_dropped": log.bytes_dropped,
+                "stalls": log.stalls,
+                "sessions": log.mode,
+                "png": str(png),
+                "error": repr(emu.error) if emu.error else None,
+            },
+        )
+    print("emulator stopped", file=sys.stderr)
+    return 0 if emu.error is None else 1
+
+
+def run_record(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from jaxslam.cli._common import prepare_out, progress, write_summary
+    from jaxslam.errors import ConfigError
+    from jaxslam.io.rplidar import RPLidar, scans_to_arrays
+    from jaxslam.plot.lidar import plot_scans
+
+    if args.scans < 1:
+        raise ConfigError(f"--scans must be >= 1, got {args.scans}")
+    path = Path(args.out)
+    if path.suffix != ".npz":
+        path = path.with_suffix(".npz")
+    out = prepare_out(path.parent)
+    scans = []
+    with RPLidar(
+        args.port,
+        args.baudrate,
+        args.timeout,
+        motor=None if args.motor == "none" else args.motor,
+        express_extrapolate=args.extrapolate,
+    ) as d:
+        info = d.get_info()
+        health = d.get_health()
+        bar = progress(total=args.scans, desc="revolutions")
+        for s in d.iter_scans(max_scans=args.scans, express=args.express, timeout=args.timeout):
+            scans.append(s)
+            bar.update(1)
+        bar.close()
+        st = d.stats
+    arr = scans_to_arrays(scans)
+    np.savez_compressed(
+        path,
+        **arr,
+        dropped_packets=st["dropped_packets"],
+        dropped_bytes=st["dropped_bytes"],
+        overflow_nodes=st["overflow_nodes"],
+        lost=np.array([s.lost for s in scans]),
+        express=args.express,
+    )
+    png = plot_scans(
+        arr, out / (path.stem + ".png"), title=f"{path.name}: {len(scans)} revolutions"
+    )
+    write_summary(
+        out,
+        {
+            "file": str(path),
+            "png": str(png),
+            "scans": len(scans),
+            "points": int(arr["count"].sum()),
+            "model": info.model,
+            "firmware": info.firmware_str,
+            "hardware": info.hardware,
+            "serial_number": info.serial_number,
+            "health": health.status_str,
+            "express": args.express,
+            **{
+                k: st[k]
+                for k in (
+                    "bytes_in",
+                    "dropped_bytes",
+                    "dropped_packets",
+                    "overflow_nodes",
+                    "stale_bytes",
+                )
+            },
+        },
+    )
+    return 0
+
+
+def _load_recording(file: str) -> dict:
+    from pathlib import Path
+
+    import numpy as np
+
+    from jaxslam.errors import DataFormatError
+
+    p = Path(file)
+    if not p.exists():
+        raise DataFormatError(p, None, "file not found")
+    try:
+        z = np.load(p, allow_pickle=False)
+        arr = {k: z[k] for k in z.files}
+    except Exception as e:  # noqa: BLE001 - any unreadable file
+        raise DataFormatError(p, None, f"not a readable .npz: {e}") from e
+    need = ("angle_rad", "range_m", "quality", "count", "dropped_packets", "dropped_bytes")
+    miss = [k for k in need if k not in arr]
+    if miss:
+        raise DataFormatError(p, None, f"recording lacks {', '.join(miss)}")
+    S, N = arr["range_m"].shape if arr["range_m"].ndim == 2 else (None, None)
+    if S is None or arr["angle_rad"].shape != (S, N) or arr["count"].shape != (S,):
+        raise DataFormatError(
+            p, None, "angle_rad/range_m must be (scans, points) and count (scans,)"
+        )
+    if (arr["count"] < 0).any() or (arr["count"] > N).any():
+        raise DataFormatError(p, None, f"count must be within 0..{N}")
+    return arr
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.io.rplidar import scans_to_padded
+    from jaxslam.plot.lidar import plot_scans
+
+    arr = _load_recording(args.file)
+    out = prepare_out(args.out)
+    png = plot_scans(arr, out / "scans.png", title=args.file)
+    _, mask = scans_to_padded(arr)
+    write_summary(
+        out,
+        {
+            "file": args.file,
+            "png": str(png),
+            "scans": int(arr["count"].shape[0]),
+            "points": int(arr["count"].sum()),
+            "valid_points": int(mask.sum()),
+            "dropped_packets": int(arr["dropped_packets"]),
+            "dropped_bytes": int(arr["dropped_bytes"]),
+        },
+    )
+    return 0
+
+
+def run_calibrate(args: argparse.Namespace) -> int:
+    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.io.rplidar import calibration_report, read_calibration_csv
+    from jaxslam.plot.lidar import plot_calibration, plot_sets
+
+    cols = read_calibration_csv(args.reference)
+    rep = calibration_report(cols, args.tol_angle, args.tol_distance, args.step)
+    out = prepare_out(args.out)
+    if rep["layout"] == "points":
+        png = plot_calibration(rep, out / "calibration.png")
+    else:
+        png = plot_sets(rep, out / "calibration_sets.png")
+    rep["png"] = str(png)
+    rep["reference"] = args.reference
+    write_summary(out, rep)
+    return 0

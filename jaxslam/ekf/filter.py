@@ -1,0 +1,378 @@
+"""EKF-SLAM kernels: ``predict``, ``update``, ``initialize``, ``step`` and ``run``.
+
+Every kernel is a pure function of an :class:`~jaxslam.ekf.state.EkfState`, the step's inputs, the
+:class:`~jaxslam.ekf.state.EkfParams` (differentiable) and a static
+:class:`~jaxslam.ekf.state.EkfConfig`; ``run`` is one ``lax.scan`` over a padded sequence, so a whole
+run compiles once and ``vmap`` over runs works.
+
+Structure used for speed (see ``../shared/PERFORMANCE.md``): a range-bearing measurement touches
+only the robot block and one landmark block of the state, so ``H P`` is computed from 5 rows of P
+(O(n) work) and the covariance update is a rank-2 outer product (O(n^2)), never a dense ``n x n``
+product. Measurements are processed one after the other within a step (the classic algorithm:
+each update relinearises at the current estimate). The Joseph form is evaluated in its exact
+expanded form ``P - K H P - (K H P)^T + K Z K^T`` (valid for any gain), which is symmetric by
+construction.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from jaxslam._types import Array, Bool, Float, Int
+from jaxslam.ekf.models import (
+    MOTION_MODELS,
+    ackermann_motion,
+    inverse_observation_jacobians,
+    motion_jacobians,
+    observation_jacobians,
+)
+from jaxslam.ekf.state import EkfConfig, EkfParams, EkfState, StepInfo
+from jaxslam.errors import ConfigError
+from jaxslam.filters import symmetrize
+from jaxslam.geometry import wrap_angle
+
+__all__ = ["Measurements", "predict", "update", "initialize", "step", "run", "robot_nees", "motion_fn"]
+
+
+class Measurements(NamedTuple):
+    """Range-bearing measurements of one step, padded to K.
+
+    Attributes:
+        z: (K, 2) range (m) and bearing (rad, robot frame).
+        ids: (K,) landmark ids for "known" association (ignored by "nn" and "indexed", where row
+            k is landmark k; -1 allowed).
+        mask: (K,) which rows are real measurements.
+    """
+
+    z: Float[Array, "K 2"]
+    ids: Int[Array, " K"]
+    mask: Bool[Array, " K"]
+
+
+def motion_fn(config: EkfConfig):
+    """The motion model function ``f(pose, u, noise)`` selected by ``config``."""
+    if config.motion == "ackermann":
+        return functools.partial(ackermann_motion, geom=config.geometry)
+    return MOTION_MODELS[config.motion][0]
+
+
+def predict(state: EkfState, u: Float[Array, " nu"], params: EkfParams, config: EkfConfig) -> EkfState:
+    """Move the robot with control ``u``; propagate the robot rows/columns of P (O(n))."""
+    f = motion_fn(config)
+    x, P = state.x, state.P
+    noise = jnp.zeros(config.noise_dim, x.dtype)
+    pose, F, G = motion_jacobians(f, x[:3], u.astype(x.dtype), noise)
+    Prr = F @ P[:3, :3] @ F.T + G @ params.Q.astype(x.dtype) @ G.T
+    Prm = F @ P[:3, 3:]
+    P = P.at[:3, :3].set(symmetrize(Prr)).at[:3, 3:].set(Prm).at[3:, :3].set(Prm.T)
+    return state._replace(x=x.at[:3].set(pose), P=P)
+
+
+def _inv2(Z):
+    det = Z[0, 0] * Z[1, 1] - Z[0, 1] * Z[1, 0]
+    return jnp.stack([jnp.stack([Z[1, 1], -Z[0, 1]]), jnp.stack([-Z[1, 0], Z[0, 0]])]) / det, det
+
+
+def _mm(A, B):
+    """Small matrix product written as broadcast multiply-adds over the (tiny) inner dimension.
+
+    XLA on the CPU turns these into one loop fusion, also under ``vmap``, where a batched dot of
+    2x3 by 3xn matrices would go through a slow generic batched-matmul path.
+    """
+    return sum(A[:, j, None] * B[None, j, :] for j in range(A.shape[1]))
+
+
+def _innovation(x, P, slot, y, S):
+    """Innovation of measurement ``y`` of the landmark in ``slot``: (v, Z, Zinv, det, HP)."""
+    n = x.shape[0]
+    i = (3 + 2 * slot).astype(jnp.int32)
+    zero = jnp.zeros((), jnp.int32)
+    pr = x[:3]
+    pl = lax.dynamic_slice(x, (i,), (2,))
+    h, Hr, Hl = observation_jacobians(pr, pl)
+    HP = _mm(Hr, P[:3, :]) + _mm(Hl, lax.dynamic_slice(P, (i, zero), (2, n)))  # (2, n) = H P
+    E = _mm(HP[:, :3], Hr.T) + _mm(lax.dynamic_slice(HP, (zero, i), (2, 2)), Hl.T)
+    Z = symmetrize(E + S)
+    v = y - h
+    v = v.at[1].set(wrap_angle(v[1]))
+    Zi, det = _inv2(Z)
+    return v, Z, Zi, det, HP
+
+
+def _apply_update(x, P, v, Z, Zi, HP, accept, joseph: bool):
+    K = _mm(HP.T, Zi)  # (n, 2) = P H^T Z^-1
+    K = jnp.where(accept, K, jnp.zeros_like(K))
+    x = x + K[:, 0] * v[0] + K[:, 1] * v[1]
+    if joseph:
+        B = 0.5 * _mm(Z, K.T) - HP  # (2, n); P + K B + (K B)^T is the expanded Joseph form
+        P = P + _mm(K, B) + _mm(B.T, K.T)
+    else:
+        KZ = _mm(K, Z)
+        P = P - _mm(KZ, K.T)
+    return x, P
+
+
+def _update_one(carry, meas, params: EkfParams, config: EkfConfig, slot, found):
+    """Gated update of one measurement with its landmark slot; returns carry and stats."""
+    x, P = carry
+    y, ok = meas
+    S = params.S.astype(x.dtype)
+    v, Z, Zi, det, HP = _innovation(x, P, slot, y, S)
+    d2 = v @ Zi @ v
+    valid = ok & found
+    accept = valid & (d2 < config.gate)
+    x, P = _apply_update(x, P, v, Z, Zi, HP, accept, config.joseph)
+    nll = 0.5 * (d2 + jnp.log(det) + 2.0 * jnp.log(2.0 * jnp.pi))
+    zero = jnp.zeros((), x.dtype)
+    stats = (
+        jnp.where(accept, d2, zero),
+        jnp.where(accept, nll, zero),
+        accept.astype(jnp.int32),
+        (valid & ~accept).astype(jnp.int32),
+    )
+    return (x, P), stats
+
+
+def _known_slot(state_mask, state_ids, mid):
+    match = state_mask & (state_ids == mid)
+    return jnp.argmax(match).astype(jnp.int32), jnp.any(match)
+
+
+def _nn_distances(x, P, y, S, mask):
+    """Mahalanobis distances of measurement ``y`` to every mapped landmark (inf when unmapped)."""
+    C = mask.shape[0]
+    pr = x[:3]
+    lms = x[3:].reshape(C, 2)
+    h, Hr, Hl = jax.vmap(observation_jacobians, (None, 0))(pr, lms)
+    Prr = P[:3, :3]
+    Prl = jnp.transpose(P[:3, 3:].reshape(3, C, 2), (1, 0, 2))  # (C, 3, 2)
+    idx = jnp.arange(C)
+    Pll = P[3:, 3:].reshape(C, 2, C, 2)[idx, :, idx, :]  # (C, 2, 2)
+    HrT = jnp.swapaxes(Hr, -1, -2)
+    HlT = jnp.swapaxes(Hl, -1, -2)
+    cross = Hr @ Prl @ HlT
+    E = Hr @ Prr @ HrT + cross + jnp.swapaxes(cross, -1, -2) + Hl @ Pll @ HlT
+    Z = E + S
+    v = y - h
+    v = v.at[:, 1].set(wrap_angle(v[:, 1]))
+    det = Z[:, 0, 0] * Z[:, 1, 1] - Z[:, 0, 1] * Z[:, 1, 0]
+    d2 = (Z[:, 1, 1] * v[:, 0] ** 2 - 2 * Z[:, 0, 1] * v[:, 0] * v[:, 1] + Z[:, 0, 0] * v[:, 1] ** 2) / det
+    return jnp.where(mask, d2, jnp.inf)
+
+
+def update(
+    state: EkfState, meas: Measurements, params: EkfParams, config: EkfConfig
+) -> tuple[EkfState, Bool[Array, " K"], tuple]:
+    """Sequential gated updates with all measurements of a step.
+
+    Returns:
+        state: updated state.
+        new: (K,) measurements that should start a new landmark (unmapped id for "known"; for "nn",
+            farther than ``new_landmark_threshold`` from every mapped landmark).
+        stats: (nis, nll, n_assoc, n_rejected) sums over the step.
+    """
+    S = params.S.astype(state.x.dtype)
+
+    def one(x, P, y, mid, ok):
+        if config.association == "indexed":
+            slot, found = mid, state.mask[mid]
+            is_new = ok & ~found
+            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
+        elif config.association == "known":
+            slot, found = _known_slot(state.mask, state.ids, mid)
+            is_new = ok & ~found
+            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
+        else:
+            d2 = _nn_distances(x, P, y, S, state.mask)
+            slot = jnp.argmin(d2).astype(jnp.int32)
+            dmin = d2[slot]
+            is_new = ok & (dmin > config.new_landmark_threshold)
+            found = jnp.isfinite(dmin)
+            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
+            # an ambiguous measurement (gate < d2 <= new threshold) counts as rejected; a new one does not
+            st = (st[0], st[1], st[2], jnp.where(is_new, 0, st[3]))
+        return (x, P), (*st, is_new)
+
+    def body(carry, m):
+        x, P = carry
+        y, mid, ok = m
+        if not config.sparse_steps:
+            return one(x, P, y, mid, ok)
+
+        def skip(x, P, y, mid, ok):
+            z = jnp.zeros((), x.dtype)
+            i0 = jnp.zeros((), jnp.int32)
+            return (x, P), (z, z, i0, i0, jnp.zeros((), bool))
+
+        return lax.cond(ok, one, skip, x, P, y, mid, ok)
+
+    K = meas.z.shape[0]
+    if config.association == "indexed":
+        if K != state.mask.shape[0]:
+            raise ConfigError(
+                f"association='indexed' needs one measurement row per landmark slot: K={K}, capacity={state.mask.shape[0]}"
+            )
+        ids = jnp.arange(K, dtype=jnp.int32)  # row k is landmark k: a loop index, never batched
+    else:
+        ids = meas.ids
+    (x, P), (nis, nll, n_assoc, n_rej, new) = lax.scan(
+        body, (state.x, state.P), (meas.z.astype(state.x.dtype), ids, meas.mask), unroll=config.unroll
+    )
+    stats = (jnp.sum(nis), jnp.sum(nll), jnp.sum(n_assoc).astype(jnp.int32), jnp.sum(n_rej).astype(jnp.int32))
+    return state._replace(x=x, P=P), new, stats
+
+
+def _add_landmark(state: EkfState, y, mid, S, slot, do) -> EkfState:
+    """Insert a landmark from measurement ``y`` into ``slot`` where ``do`` (else leave the state).
+
+    Only the two new rows/columns of P are written (O(n)), selected by ``do``.
+    """
+    x, P = state.x, state.P
+    i = (3 + 2 * slot).astype(jnp.int32)
+    zero = jnp.zeros((), jnp.int32)
+    n_dim = x.shape[0]
+    lm, Gr, Gy = inverse_observation_jacobians(x[:3], y)
+    row = Gr @ P[:3, :]  # (2, n): cov(l, everything)
+    Pll = symmetrize(Gr @ P[:3, :3] @ Gr.T + Gy @ S @ Gy.T)
+    row = lax.dynamic_update_slice(row, Pll, (zero, i))
+    row = jnp.where(do, row, lax.dynamic_slice(P, (i, zero), (2, n_dim)))
+    P = lax.dynamic_update_slice(P, row, (i, zero))
+    P = lax.dynamic_update_slice(P, row.T, (zero, i))
+    x = lax.dynamic_update_slice(x, jnp.where(do, lm, lax.dynamic_slice(x, (i,), (2,))), (i,))
+    return state._replace(
+        x=x,
+        P=P,
+        mask=state.mask.at[slot].set(state.mask[slot] | do),
+        ids=state.ids.at[slot].set(jnp.where(do, mid.astype(jnp.int32), state.ids[slot])),
+        n=state.n + do.astype(jnp.int32),
+    )
+
+
+def initialize(
+    state: EkfState, meas: Measurements, new: Bool[Array, " K"], params: EkfParams, config: EkfConfig
+) -> tuple[EkfState, Int[Array, ""], Int[Array, ""]]:
+    """Add new landmarks by the inverse observation model (with its Jacobians).
+
+    ``config.init == "one"`` adds the first candidate of the step only (the others wait for a later
+    step); "all" adds every candidate, re-checking each against the landmarks added before it.
+
+    Returns:
+        (state, n_added, n_overflow): overflow counts candidates dropped because the map is full.
+    """
+    C = state.mask.shape[0]
+    S = params.S.astype(state.x.dtype)
+    z = meas.z.astype(state.x.dtype)
+    one = config.init == "one"
+
+    def still_new(st, y, mid, k):
+        if config.association == "indexed":
+            return ~st.mask[k]
+        if config.association == "known":
+            return ~_known_slot(st.mask, st.ids, mid)[1]
+        d2 = _nn_distances(st.x, st.P, y, S, st.mask)
+        return jnp.min(d2) > config.new_landmark_threshold
+
+    def body(carry, m):
+        st, added, over = carry
+        y, mid, cand, k = m
+        cand = cand & still_new(st, y, mid, k)
+        if one:
+            cand = cand & (added == 0)
+        if config.association == "indexed":
+            slot, room = k, jnp.ones((), bool)
+        else:
+            slot, room = jnp.minimum(st.n, C - 1), st.n < C
+        do = cand & room
+        st = _add_landmark(st, y, mid, S, slot, do)
+        return (st, added + do.astype(jnp.int32), over + (cand & ~room).astype(jnp.int32)), None
+
+    K = z.shape[0]
+    zero = jnp.zeros((), jnp.int32)
+    ids = jnp.arange(K, dtype=jnp.int32) if config.association == "indexed" else meas.ids
+    (state, added, over), _ = lax.scan(
+        body, (state, zero, zero), (z, ids, new, jnp.arange(K, dtype=jnp.int32)), unroll=config.unroll
+    )
+    if one:  # with a full map every candidate of the step is dropped, not only the first
+        over = jnp.where(over > 0, jnp.sum(new.astype(jnp.int32)), 0)
+    return state, added, over
+
+
+def robot_nees(state: EkfState, truth: Float[Array, "3"]) -> Float[Array, ""]:
+    """Normalised estimation error squared of the robot pose (3 DoF)."""
+    e = state.x[:3] - truth.astype(state.x.dtype)
+    e = e.at[2].set(wrap_angle(e[2]))
+    L = jnp.linalg.cholesky(state.P[:3, :3])
+    y = jax.scipy.linalg.solve_triangular(L, e, lower=True)
+    return y @ y
+
+
+def step(
+    state: EkfState,
+    u: Float[Array, " nu"],
+    meas: Measurements,
+    params: EkfParams,
+    config: EkfConfig,
+    truth: Float[Array, "3"] | None = None,
+) -> tuple[EkfState, StepInfo]:
+    """predict -> update (gated, sequential) -> initialize new landmarks."""
+    state = predict(state, u, params, config)
+
+    def correct(st):
+        st, new, (nis, nll, n_assoc, n_rej) = update(st, meas, params, config)
+        st, n_new, n_over = initialize(st, meas, new, params, config)
+        return st, (nis, nll, n_assoc, n_rej, n_new, n_over)
+
+    if config.sparse_steps:  # steps without measurements skip the correction entirely
+
+        def nothing(st):
+            z = jnp.zeros((), st.x.dtype)
+            i0 = jnp.zeros((), jnp.int32)
+            return st, (z, z, i0, i0, i0, i0)
+
+        state, (nis, nll, n_assoc, n_rej, n_new, n_over) = lax.cond(
+            jnp.any(meas.mask), correct, nothing, state
+        )
+    else:
+        state, (nis, nll, n_assoc, n_rej, n_new, n_over) = correct(state)
+    nees = robot_nees(state, truth) if truth is not None else jnp.full((), jnp.nan, state.x.dtype)
+    return state, StepInfo(nis, nll, n_assoc, n_rej, n_new, n_over, nees, state.x[:3], state.P[:3, :3])
+
+
+@functools.partial(jax.jit, static_argnames=("config",))
+def run(
+    state: EkfState,
+    controls: Float[Array, "T nu"],
+    meas: Measurements,
+    params: EkfParams,
+    config: EkfConfig,
+    truth: Float[Array, "T 3"] | None = None,
+) -> tuple[EkfState, StepInfo]:
+    """The whole filter as one ``lax.scan`` over T steps.
+
+    Args:
+        state: initial state (see :func:`~jaxslam.ekf.state.init_state`).
+        controls: (T, nu) controls of each step (see ``EkfConfig.motion``).
+        meas: :class:`Measurements` with a leading T axis: z (T, K, 2), ids (T, K), mask (T, K).
+        params: noise covariances.
+        config: static configuration.
+        truth: optional (T, 3) true robot poses after each step, for the NEES.
+
+    Returns:
+        (final state, StepInfo with a leading T axis).
+    """
+
+    # rematerialise each step in reverse mode: the backward pass then keeps one covariance per
+    # step instead of one per measurement update (36x less memory traffic for gradient tuning);
+    # it has no effect on the forward computation.
+    @jax.checkpoint
+    def body(st, inp):
+        u, m, tr = inp
+        return step(st, u, m, params, config, tr)
+
+    xs = (controls, meas, truth)
+    return lax.scan(body, state, xs)

@@ -1,0 +1,267 @@
+"""EKF-SLAM pipelines: simulated runs, batched Monte Carlo (vmap, chunked, sharded over a device
+mesh), NEES consistency statistics, and gradient tuning of the noise parameters with optax.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from jaxslam._types import Array, Float, Key
+from jaxslam.ekf.filter import Measurements, run
+from jaxslam.ekf.state import EkfConfig, EkfParams, init_state
+from jaxslam.errors import ConfigError
+from jaxslam.geometry import wrap_angle
+from jaxslam.sim.worlds import CloisterScenario, SimRun, simulate
+
+__all__ = [
+    "MonteCarloResult",
+    "default_config",
+    "run_simulated",
+    "monte_carlo",
+    "nees_band",
+    "nees_in_band_fraction",
+    "innovation_nll",
+    "tune_noise",
+    "TuneResult",
+]
+
+
+def default_config(scenario: CloisterScenario = CloisterScenario(), **kw) -> EkfConfig:
+    """Filter configuration for a cloister scenario: one slot per landmark, indexed rows."""
+    n = scenario.landmarks.shape[0]
+    return EkfConfig(capacity=n, motion="odometry", association=kw.pop("association", "indexed"), **kw)
+
+
+class MonteCarloResult(NamedTuple):
+    """Per-run diagnostics of a Monte Carlo, with a leading runs axis.
+
+    Attributes:
+        nees: (R, T) robot NEES per step (NaN where the pose covariance is singular, e.g. step 0).
+        nis: (R, T) sum of normalised innovations squared per step.
+        n_assoc: (R, T) accepted updates per step.
+        n_rejected: (R, T) gated-out measurements per step.
+        final_pose_error: (R, 3) final robot error [dx, dy, dtheta].
+        landmark_rmse: (R,) RMSE of the mapped landmarks against the truth (metres).
+        n_landmarks: (R,) landmarks in the final map.
+    """
+
+    nees: Float[Array, "R T"]
+    nis: Float[Array, "R T"]
+    n_assoc: Array
+    n_rejected: Array
+    final_pose_error: Float[Array, "R 3"]
+    landmark_rmse: Float[Array, " R"]
+    n_landmarks: Array
+
+
+def run_simulated(
+    key: Key,
+    params: EkfParams,
+    scenario: CloisterScenario = CloisterScenario(),
+    config: EkfConfig | None = None,
+    dtype=jnp.float64,
+):
+    """Simulate one run of ``scenario`` and filter it. Returns (final state, StepInfo, SimRun)."""
+    config = config or default_config(scenario)
+    sim = simulate(key, scenario, dtype)
+    st0 = init_state(jnp.asarray(scenario.start, dtype), config.capacity)
+    st, info = run(st0, sim.controls, Measurements(sim.z, sim.ids, sim.mask), params, config, sim.truth)
+    return st, info, sim
+
+
+def _summarise(st, info, sim: SimRun) -> MonteCarloResult:
+    err = st.x[:3] - sim.truth[-1]
+    err = err.at[2].set(wrap_angle(err[2]))
+    C = st.mask.shape[0]
+    lm = st.x[3:].reshape(C, 2)
+    ids = jnp.clip(st.ids, 0, sim.landmarks.shape[0] - 1)
+    d2 = jnp.sum((lm - sim.landmarks[ids]) ** 2, axis=-1)
+    cnt = jnp.maximum(jnp.sum(st.mask), 1)
+    rmse = jnp.sqrt(jnp.sum(jnp.where(st.mask, d2, 0.0)) / cnt)
+    return MonteCarloResult(info.nees, info.nis, info.n_assoc, info.n_rejected, err, rmse, st.n)
+
+
+@functools.partial(jax.jit, static_argnames=("scenario", "config", "batch_size", "dtype"))
+def _mc_local(keys, params, scenario, config, batch_size, dtype):
+    def one(k):
+        st, info, sim = run_simulated(k, params, scenario, config, dtype)
+        return _summarise(st, info, sim)
+
+    return lax.map(one, keys, batch_size=batch_size)
+
+
+def monte_carlo(
+    key: Key,
+    n_runs: int,
+    params: EkfParams,
+    scenario: CloisterScenario = CloisterScenario(),
+    config: EkfConfig | None = None,
+    *,
+    batch_size: int = 16,
+    mesh: Mesh | None = None,
+    axis: str = "runs",
+    dtype=jnp.float64,
+) -> MonteCarloResult:
+    """``n_runs`` independent simulated runs in one jitted call.
+
+    The runs are ``vmap``-ed in chunks of ``batch_size`` under ``lax.map`` (so the working set of
+    the 75x75 covariances stays in cache on a CPU; on a GPU use one large chunk). With a ``mesh``,
+    the runs are split over the mesh axis ``axis`` by ``shard_map``: each device runs its share;
+    the numbers are identical to the unsharded call.
+
+    Args:
+        key: PRNG key; run i uses ``jax.random.split(key, n_runs)[i]``.
+        n_runs: number of runs (a multiple of the mesh size when sharded).
+        params: filter noise parameters (they may differ from the scenario's true noise).
+        scenario: the simulated world (static).
+        config: filter configuration (static); default :func:`default_config`.
+        batch_size: runs per vmapped chunk.
+        mesh: optional device mesh.
+        axis: mesh axis name to shard runs over.
+        dtype: float dtype of the simulation and filter.
+    """
+    if n_runs < 1:
+        raise ConfigError(f"monte_carlo: n_runs must be >= 1, got {n_runs}")
+    if batch_size < 1:
+        raise ConfigError(f"monte_carlo: batch_size must be >= 1, got {batch_size}")
+    config = config or default_config(scenario)
+    keys = jax.random.split(key, n_runs)
+    if mesh is None:
+        return _mc_local(keys, params, scenario, config, min(batch_size, n_runs), dtype)
+    if axis not in mesh.axis_names:
+        raise ConfigError(f"monte_carlo: mesh has no axis {axis!r} (axes {mesh.axis_names})")
+    n_dev = mesh.shape[axis]
+    if n_runs % n_dev:
+        raise ConfigError(f"monte_carlo: n_runs={n_runs} is not a multiple of the {n_dev} devices on {axis!r}")
+    local = n_runs // n_dev
+    spec = PartitionSpec(axis)
+    keys = jax.device_put(keys, NamedSharding(mesh, spec))
+
+    def per_device(k, p):
+        return _mc_local(k, p, scenario, config, min(batch_size, local), dtype)
+
+    f = jax.jit(
+        jax.shard_map(per_device, mesh=mesh, in_specs=(spec, PartitionSpec()), out_specs=spec)
+    )
+    return f(keys, params)
+
+
+def nees_band(n_runs: int, dof: int = 3, p: float = 0.95) -> tuple[float, float]:
+    """Two-sided ``p`` band of the average NEES over ``n_runs`` runs (chi-square, n_runs*dof DoF)."""
+    from scipy.stats import chi2
+
+    a = (1 - p) / 2
+    n = n_runs * dof
+    return float(chi2.ppf(a, n) / n_runs), float(chi2.ppf(1 - a, n) / n_runs)
+
+
+def nees_in_band_fraction(nees: np.ndarray, dof: int = 3, p: float = 0.95) -> tuple[float, np.ndarray, tuple]:
+    """Fraction of steps whose run-averaged NEES lies inside the ``p`` chi-square band.
+
+    Steps where any run's NEES is undefined (singular pose covariance: the first step) are skipped.
+
+    Returns:
+        (fraction, average NEES per step (T,), (lo, hi)).
+    """
+    nees = np.asarray(nees, dtype=np.float64)
+    R = nees.shape[0]
+    avg = nees.mean(axis=0)
+    lo, hi = nees_band(R, dof, p)
+    ok = np.isfinite(avg)
+    inside = (avg >= lo) & (avg <= hi) & ok
+    return float(inside.sum() / max(ok.sum(), 1)), avg, (lo, hi)
+
+
+def innovation_nll(
+    log_q: Float[Array, "2"],
+    log_s: Float[Array, "2"],
+    sims: SimRun,
+    scenario: CloisterScenario,
+    config: EkfConfig,
+) -> Float[Array, ""]:
+    """Mean (over runs) negative log-likelihood of the innovations of a batch of runs ``sims``.
+
+    Differentiable with respect to the log standard deviations of the control and measurement
+    noise. Use a ``config`` with a relaxed gate (e.g. ``gate=1e6``) so that the set of accepted
+    measurements does not jump with the parameters.
+    """
+    params = EkfParams.from_log_std(log_q, log_s)
+    dtype = sims.z.dtype
+    st0 = init_state(jnp.asarray(scenario.start, dtype), config.capacity)
+
+    def one(sim):
+        _, info = run(st0, sim.controls, Measurements(sim.z, sim.ids, sim.mask), params, config)
+        return jnp.sum(info.nll)
+
+    return jnp.mean(jax.vmap(one)(sims))
+
+
+class TuneResult(NamedTuple):
+    """Result of :func:`tune_noise`: tuned standard deviations and the loss history."""
+
+    q: np.ndarray
+    s: np.ndarray
+    loss: np.ndarray
+
+
+def tune_noise(
+    sims: SimRun,
+    q0,
+    s0,
+    scenario: CloisterScenario = CloisterScenario(),
+    config: EkfConfig | None = None,
+    *,
+    steps: int = 30,
+    method: str = "lbfgs",
+    learning_rate: float = 0.05,
+) -> TuneResult:
+    """Fit the noise standard deviations by optax on :func:`innovation_nll` (log parameters).
+
+    Args:
+        sims: a batch of simulated runs (leading axis).
+        q0, s0: initial standard deviations.
+        steps: optimiser iterations.
+        method: "lbfgs" (optax L-BFGS with zoom line search; converges in tens of iterations) or
+            "adam" (with ``learning_rate``).
+    """
+    import optax
+
+    if steps < 1:
+        raise ConfigError(f"tune_noise: steps must be >= 1, got {steps}")
+    if method not in ("lbfgs", "adam"):
+        raise ConfigError(f"tune_noise: method must be 'lbfgs' or 'adam', got {method!r}")
+    config = config or default_config(scenario, gate=1e6)
+    dtype = sims.z.dtype
+    theta = jnp.concatenate([jnp.log(jnp.asarray(q0, dtype)), jnp.log(jnp.asarray(s0, dtype))])
+    nq = len(q0)
+
+    def loss(th):
+        return innovation_nll(th[:nq], th[nq:], sims, scenario, config)
+
+    opt = optax.lbfgs() if method == "lbfgs" else optax.adam(learning_rate)
+    value_and_grad = optax.value_and_grad_from_state(loss) if method == "lbfgs" else jax.value_and_grad(loss)
+
+    @jax.jit
+    def update(th, os_):
+        if method == "lbfgs":
+            val, g = value_and_grad(th, state=os_)
+            upd, os_ = opt.update(g, os_, th, value=val, grad=g, value_fn=loss)
+        else:
+            val, g = value_and_grad(th)
+            upd, os_ = opt.update(g, os_, th)
+        return optax.apply_updates(th, upd), os_, val
+
+    opt_state = opt.init(theta)
+    hist = []
+    for _ in range(steps):
+        theta, opt_state, val = update(theta, opt_state)
+        hist.append(float(val))
+    theta = np.asarray(theta)
+    return TuneResult(np.exp(theta[:nq]), np.exp(theta[nq:]), np.asarray(hist))

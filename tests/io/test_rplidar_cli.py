@@ -1,0 +1,124 @@
+"""``jaxslam lidar record/replay/calibrate`` (emulator in-process; calibration on the lab tables)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import statistics
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from jaxslam.cli.main import main
+from jaxslam.io.rplidar_emulator import RPLidarEmulator
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def test_calibrate_points_reproduces_thesis_tolerance(data_file, tmp_path):
+    path = data_file("rplidar", "calibration_test1.csv")
+    assert main(["lidar", "calibrate", str(path), "--out", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "summary.json").read_text())
+    assert (tmp_path / "calibration.png").stat().st_size > 0
+    rows = _rows(path)
+    ea = [r["sensor_angle_deg"] - r["reference_angle_deg"] for r in rows]
+    ed = [r["sensor_distance_mm"] - r["reference_distance_mm"] for r in rows]
+    o = rep["overall"]
+    assert o["n_points"] == 15
+    assert o["angle_max_abs_deg"] == pytest.approx(max(map(abs, ea)))
+    assert o["distance_max_abs_mm"] == pytest.approx(max(map(abs, ed)))
+    assert o["distance_bias_mm"] == pytest.approx(statistics.mean(ed))
+    assert o["distance_std_mm"] == pytest.approx(statistics.stdev(ed))
+    assert o["angle_std_deg"] == pytest.approx(statistics.stdev(ea))
+    pct = [100 * e / r["reference_distance_mm"] for e, r in zip(ed, rows, strict=True)]
+    assert rep["points"]["percent_error"] == pytest.approx(pct)
+    # the thesis's conclusion: within 0.5 deg and 5 mm
+    assert rep["within_tolerance"] is True
+    assert o["angle_max_abs_deg"] <= 0.5 and o["distance_max_abs_mm"] <= 5.0
+    fit = stats.linregress(
+        [r["reference_distance_mm"] for r in rows], [r["sensor_distance_mm"] for r in rows]
+    )
+    assert rep["fit"]["scale"] == pytest.approx(fit.slope)
+    assert rep["fit"]["bias_mm"] == pytest.approx(fit.intercept)
+    # a tighter tolerance than the data supports is reported as failed
+    assert (
+        main(["lidar", "calibrate", str(path), "--tol-distance", "3", "--out", str(tmp_path / "t")])
+        == 0
+    )
+    assert json.loads((tmp_path / "t" / "summary.json").read_text())["within_tolerance"] is False
+
+
+def test_calibrate_sets_steps_of_100mm(data_file, tmp_path):
+    path = data_file("rplidar", "calibration_test2.csv")
+    assert main(["lidar", "calibrate", str(path), "--out", str(tmp_path)]) == 0
+    rep = json.loads((tmp_path / "summary.json").read_text())
+    rows = _rows(path)
+    s1 = np.array([r["distance_set2_mm"] - r["distance_set1_mm"] for r in rows])
+    s2 = np.array([r["distance_set3_mm"] - r["distance_set2_mm"] for r in rows])
+    assert rep["overall"]["mean_step_mm"] == pytest.approx([s1.mean(), s2.mean()])
+    assert rep["overall"]["step_error_max_abs_mm"] == pytest.approx(
+        np.abs(np.r_[s1, s2] - 100).max()
+    )
+    assert rep["overall"]["step_error_median_abs_mm"] <= 0.1  # "errors near 0.1 mm"
+    assert (tmp_path / "calibration_sets.png").exists()
+
+
+def test_calibrate_bad_input_is_a_named_error(tmp_path, capsys):
+    bad = tmp_path / "bad.csv"
+    bad.write_text(
+        "sensor_angle_deg,sensor_distance_mm,reference_angle_deg,reference_distance_mm\n1,2,x,4\n"
+    )
+    assert main(["lidar", "calibrate", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "DataFormatError" in capsys.readouterr().err
+    short = tmp_path / "short.csv"
+    short.write_text("sensor_angle_deg,foo\n1,2\n")
+    assert main(["lidar", "calibrate", str(short), "--out", str(tmp_path / "o")]) == 2
+
+
+@pytest.fixture(scope="module")
+def emu():
+    e = RPLidarEmulator(seed=21, realtime=False)
+    e.start()
+    yield e
+    e.stop()
+
+
+@pytest.mark.parametrize("express", [False, True])
+def test_record_then_replay(emu, tmp_path, express):
+    rec = tmp_path / "rec.npz"
+    argv = ["lidar", "record", "--port", emu.port, "--scans", "3", "--out", str(rec)]
+    assert main(argv + (["--express"] if express else [])) == 0
+    z = np.load(rec)
+    for k in ("angle_rad", "range_m", "quality", "count", "dropped_packets", "dropped_bytes"):
+        assert k in z.files
+    assert z["range_m"].shape[0] == 3 and z["angle_rad"].shape == z["range_m"].shape
+    n = 720 if express else 360
+    assert np.all(np.abs(z["count"] - n) <= 20)
+    assert int(z["dropped_bytes"]) == 0
+    assert np.all((z["angle_rad"] >= 0) & (z["angle_rad"] < 2 * np.pi))
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    assert summ["scans"] == 3 and summ["serial_number"] == emu.info.serial_number
+    out = tmp_path / "replay"
+    assert main(["lidar", "replay", str(rec), "--out", str(out)]) == 0
+    rs = json.loads((out / "summary.json").read_text())
+    assert rs["scans"] == 3 and rs["points"] == int(z["count"].sum())
+    assert (out / "scans.png").stat().st_size > 0
+
+
+def test_replay_bad_file(tmp_path, capsys):
+    f = tmp_path / "x.npz"
+    np.savez(f, angle_rad=np.zeros((2, 3)))
+    assert main(["lidar", "replay", str(f), "--out", str(tmp_path / "o")]) == 2
+    assert "lacks" in capsys.readouterr().err
+    assert main(["lidar", "replay", str(tmp_path / "none.npz"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_record_bad_port(tmp_path, capsys):
+    assert (
+        main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r.npz")]) == 2
+    )
+    assert "cannot open" in capsys.readouterr().err

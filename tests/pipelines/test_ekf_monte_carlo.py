@@ -1,0 +1,144 @@
+"""Monte Carlo consistency, sharding over devices, and gradients of the EKF-SLAM likelihood."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxslam.ekf import EkfParams
+from jaxslam.pipelines.ekf_slam import (
+    default_config,
+    innovation_nll,
+    monte_carlo,
+    nees_band,
+    nees_in_band_fraction,
+    tune_noise,
+)
+from jaxslam.sim.worlds import CloisterScenario, simulate
+
+SC = CloisterScenario()
+RUNS = 50
+
+
+@pytest.fixture(scope="module")
+def mc_true():
+    return monte_carlo(jax.random.PRNGKey(2024), RUNS, EkfParams.from_std(SC.q, SC.s), SC)
+
+
+def test_nees_band_is_the_chi2_quantiles():
+    lo, hi = nees_band(50, 3)
+    # 95 % two-sided quantiles of chi2(150) / 50
+    assert lo == pytest.approx(120.0 / 50, abs=0.05) and hi == pytest.approx(183.0 / 50, abs=0.05)
+
+
+def test_nees_consistency_true_vs_overconfident(mc_true):
+    """The filter with the true noise is consistent; one with S halved is not.
+
+    EKF-SLAM is known to grow overconfident over long runs (Bailey et al. 2006, Huang et al.
+    2008): here the average NEES stays in the band for the first ~60 steps and drifts to ~5 by
+    step 200, so the whole-run fraction is moderate; the halved-S filter leaves the band at once.
+    """
+    frac, avg, _ = nees_in_band_fraction(np.asarray(mc_true.nees))
+    early, _, _ = nees_in_band_fraction(np.asarray(mc_true.nees)[:, :60])
+    bad = monte_carlo(
+        jax.random.PRNGKey(2024), RUNS, EkfParams.from_std(SC.q, np.asarray(SC.s) / np.sqrt(2)), SC
+    )
+    frac_bad, avg_bad, _ = nees_in_band_fraction(np.asarray(bad.nees))
+    early_bad, _, _ = nees_in_band_fraction(np.asarray(bad.nees)[:, :60])
+    assert early >= 0.85, early
+    assert frac >= 0.25, frac
+    assert early_bad <= 0.3, early_bad
+    assert frac_bad <= 0.1, frac_bad
+    assert np.nanmean(avg_bad) > np.nanmean(avg) + 2
+    # the map itself is good in both cases
+    assert float(np.mean(mc_true.landmark_rmse)) < 0.2
+    assert mc_true.nees.shape == (RUNS, SC.steps)
+
+
+def test_monte_carlo_equals_single_runs(mc_true):
+    from jaxslam.pipelines.ekf_slam import run_simulated
+
+    keys = jax.random.split(jax.random.PRNGKey(2024), RUNS)
+    st, info, _ = run_simulated(keys[7], EkfParams.from_std(SC.q, SC.s), SC)
+    np.testing.assert_allclose(np.asarray(mc_true.nis[7]), np.asarray(info.nis), rtol=1e-9, atol=1e-9)
+
+
+def test_sharded_monte_carlo_matches_unsharded():
+    code = textwrap.dedent(
+        """
+        import json, jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        from jax.sharding import Mesh
+        from jaxslam.ekf import EkfParams
+        from jaxslam.pipelines.ekf_slam import monte_carlo
+        from jaxslam.sim.worlds import CloisterScenario
+        sc = CloisterScenario(steps=25)
+        p = EkfParams.from_std(sc.q, sc.s)
+        assert len(jax.devices()) == 4
+        mesh = Mesh(np.array(jax.devices()), ("runs",))
+        a = monte_carlo(jax.random.PRNGKey(0), 8, p, sc, batch_size=2, mesh=mesh)
+        b = monte_carlo(jax.random.PRNGKey(0), 8, p, sc, batch_size=2)
+        shards = len(a.nees.sharding.device_set)
+        print(json.dumps({"shards": shards,
+                          "nees": float(np.nanmax(np.abs(np.asarray(a.nees) - np.asarray(b.nees)))),
+                          "rmse": float(np.max(np.abs(np.asarray(a.landmark_rmse) - np.asarray(b.landmark_rmse))))}))
+        """
+    )
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["shards"] == 4
+    assert res["nees"] < 1e-9 and res["rmse"] < 1e-12
+
+
+def test_mesh_validation():
+    from jax.sharding import Mesh
+
+    from jaxslam.errors import ConfigError
+
+    mesh = Mesh(np.array(jax.devices()[:1]), ("runs",))
+    with pytest.raises(ConfigError, match="axis"):
+        monte_carlo(jax.random.PRNGKey(0), 2, EkfParams.from_std(SC.q, SC.s), SC, mesh=mesh, axis="x")
+    with pytest.raises(ConfigError, match="n_runs"):
+        monte_carlo(jax.random.PRNGKey(0), 0, EkfParams.from_std(SC.q, SC.s), SC)
+
+
+TUNE_SC = CloisterScenario(steps=100)
+
+
+@pytest.fixture(scope="module")
+def tune_sims():
+    return jax.vmap(lambda k: simulate(k, TUNE_SC))(jax.random.split(jax.random.PRNGKey(7), 4))
+
+
+def test_nll_gradient_matches_finite_differences(tune_sims):
+    cfg = default_config(TUNE_SC, gate=1e6)
+    sims = jax.tree.map(lambda a: a[:1, :30], tune_sims)
+    sc30 = CloisterScenario(steps=30)
+    th = jnp.log(jnp.asarray([*SC.q, *SC.s])) + jnp.array([0.3, -0.2, 0.1, 0.4])
+
+    def f(t):
+        return innovation_nll(t[:2], t[2:], sims, sc30, cfg)
+
+    g = np.asarray(jax.grad(f)(th))
+    eps = 1e-5
+    fd = np.array([(float(f(th.at[i].add(eps))) - float(f(th.at[i].add(-eps)))) / (2 * eps) for i in range(4)])
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6)
+    assert np.all(np.abs(g) > 1e-3)
+
+
+def test_tuning_recovers_true_noise(tune_sims):
+    """Start with q and s wrong by a factor of 3; L-BFGS on the innovation NLL recovers them."""
+    res = tune_noise(tune_sims, np.asarray(SC.q) * 3, np.asarray(SC.s) * 3, TUNE_SC, steps=25)
+    np.testing.assert_allclose(res.q, SC.q, rtol=0.1)
+    np.testing.assert_allclose(res.s, SC.s, rtol=0.1)
+    assert res.loss[-1] < res.loss[0]
