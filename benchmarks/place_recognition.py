@@ -1,0 +1,167 @@
+"""Place recognition benchmark: Scan Context over a whole real 2D log, ours (JAX, jitted, batched)
+against the plain NumPy version (loops over points, candidates and shifts, as the public Python
+implementations do; ``benchmarks/baselines/scancontext_numpy.py``, equal to ours, tested), plus
+AdaBoost pair-feature throughput.
+
+    python benchmarks/place_recognition.py [--quick]
+
+Times are medians of several runs after a warm-up call (compilation excluded, and reported apart).
+The last line is one JSON object (metric: seconds for descriptors + retrieval over the log).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from benchmarks.baselines import scancontext_numpy as ref  # noqa: E402
+from jaxslam.data import data_path  # noqa: E402
+from jaxslam.io.carmen import read_carmen, scans_to_points  # noqa: E402
+from jaxslam.place import features as F  # noqa: E402
+from jaxslam.place import scancontext as sc  # noqa: E402
+from jaxslam.place.adaboost import all_pairs  # noqa: E402
+
+
+def _median_time(fn, runs):
+    ts = []
+    out = None
+    for _ in range(runs):
+        t = time.perf_counter()
+        out = fn()
+        jax.block_until_ready(out)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), out
+
+
+def _np_pair_features(t1, hist, pairs, slices):
+    """Plain NumPy pair features: a loop over pairs, ``np.corrcoef`` per histogram."""
+    out = np.empty((len(pairs), t1.shape[1] + len(slices)))
+    for k, (i, j) in enumerate(pairs):
+        out[k, : t1.shape[1]] = np.abs(t1[i] - t1[j])
+        for b, sl in enumerate(slices):
+            out[k, t1.shape[1] + b] = np.corrcoef(hist[i, sl], hist[j, sl])[0, 1]
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="a 300-scan prefix for the NumPy anchor")
+    ap.add_argument("--log", default="intel-corrected.log.gz")
+    args = ap.parse_args(argv)
+
+    log = read_carmen(data_path("lidar", "carmen2d", args.log))
+    pts, mask = scans_to_points(log, max_range=40.0)
+    cfg = sc.ScanContextConfig.for_2d(20.0, exclude_recent=50, num_candidates=10)
+    n_anchor = 300 if args.quick else len(log)
+    runs_ours, runs_np = (5, 1) if args.quick else (7, 3)
+
+    def ours(P, M):
+        D = sc.descriptors(P, M, cfg)
+        return sc.retrieve(D, cfg)
+
+    rows = []
+    results = {}
+    for label, n in (("prefix", n_anchor), ("full", len(log))):
+        if label == "full" and n == n_anchor:
+            continue
+        P, M = jnp.asarray(pts[:n]), jnp.asarray(mask[:n])
+        t0 = time.perf_counter()
+        jax.block_until_ready(ours(P, M))
+        compile_s = time.perf_counter() - t0
+        t_desc, D = _median_time(lambda P=P, M=M: sc.descriptors(P, M, cfg), runs_ours)
+        t_ret, res = _median_time(lambda D=D: sc.retrieve(D, cfg), runs_ours)
+        results[label] = dict(n=n, desc=t_desc, ret=t_ret, compile=compile_s, res=res)
+
+    # NumPy anchor on the prefix
+    n = n_anchor
+    tds, trs = [], []
+    for _ in range(runs_np):
+        t = time.perf_counter()
+        Dn = [
+            ref.descriptor_np(p, m, cfg.num_rings, cfg.num_sectors, cfg.max_radius, cfg.mode)
+            for p, m in zip(pts[:n], mask[:n], strict=True)
+        ]
+        tds.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        m_np, d_np, _ = ref.retrieve_np(
+            Dn, cfg.num_candidates, cfg.exclude_recent, cfg.normalize, cfg.min_overlap
+        )
+        trs.append(time.perf_counter() - t)
+    np_desc, np_ret = float(np.median(tds)), float(np.median(trs))
+    r0 = results["prefix" if "prefix" in results else "full"]
+    same = bool(np.array_equal(np.asarray(r0["res"].match)[:n], m_np))
+    ours_total = r0["desc"] + r0["ret"]
+    np_total = np_desc + np_ret
+
+    rows.append(("descriptors", n, r0["desc"], np_desc))
+    rows.append(("retrieval (10 cand., full shift search)", n, r0["ret"], np_ret))
+    rows.append(("total", n, ours_total, np_total))
+
+    # AdaBoost pair features: all pairs j < i - 50 of the log
+    fcfg = F.FeatureConfig()
+    R, A = jnp.asarray(log.ranges), jnp.asarray(log.angles)
+    jax.block_until_ready(F.batch_features_2d(R, A, fcfg))
+    t_f, feats = _median_time(lambda: F.batch_features_2d(R, A, fcfg), runs_ours)
+    pairs = jnp.asarray(all_pairs(len(log), 50))
+    jax.block_until_ready(F.pair_features(feats.type1, feats.hist, pairs, fcfg.num_bins))
+    t_p, _ = _median_time(
+        lambda: F.pair_features(feats.type1, feats.hist, pairs, fcfg.num_bins), runs_ours
+    )
+    n_np_pairs = 2000
+    t1, h = np.asarray(feats.type1), np.asarray(feats.hist)
+    t = time.perf_counter()
+    _np_pair_features(t1, h, np.asarray(pairs[:n_np_pairs]), F.hist_slices(fcfg))
+    t_np_pairs = (time.perf_counter() - t) / n_np_pairs
+    pairs_per_s = len(pairs) / (t_f + t_p)
+
+    dev = jax.devices()[0]
+    print(
+        f"Scan Context on {args.log} ({len(log)} scans, 180-degree, {cfg.num_rings}x{cfg.num_sectors}, "
+        f"{cfg.max_radius:g} m), device {dev.platform}, dtype {np.asarray(pts).dtype if jax.config.jax_enable_x64 else 'float32'}"
+    )
+    print(f"{'stage':42s} {'scans':>6s} {'ours [s]':>10s} {'NumPy [s]':>10s} {'ratio':>8s}")
+    for name, nn, a, b in rows:
+        print(f"{name:42s} {nn:6d} {a:10.4f} {b:10.3f} {b / a:8.1f}x")
+    for label, r in results.items():
+        print(
+            f"ours, {'full' if r['n'] == len(log) else label} log ({r['n']} scans): descriptors {r['desc']:.4f} s, retrieval {r['ret']:.4f} s, "
+            f"first call incl. compile {r['compile']:.1f} s"
+        )
+    print(f"matches equal to the NumPy baseline on the {n}-scan prefix: {same}")
+    print(
+        f"AdaBoost features: {len(log)} scans in {t_f * 1e3:.1f} ms, {len(pairs)} pair features in "
+        f"{t_p:.3f} s -> {pairs_per_s:,.0f} pairs/s (NumPy loop with np.corrcoef: "
+        f"{1 / t_np_pairs:,.0f} pairs/s, ratio {pairs_per_s * t_np_pairs:.0f}x)"
+    )
+    print(
+        json.dumps(
+            {
+                "benchmark": "place_recognition",
+                "metric": f"scancontext_descriptors_plus_retrieval_seconds_{n}_scans",
+                "ours": ours_total,
+                "anchor": np_total,
+                "anchor_name": "plain NumPy Scan Context (loops over points/candidates/shifts), same algorithm",
+                "ratio": np_total / ours_total,
+                "higher_is_better": False,
+                "matches_equal": same,
+                "adaboost_pairs_per_s": pairs_per_s,
+                "adaboost_pairs_per_s_numpy": 1 / t_np_pairs,
+                "full_log_seconds": results.get("full", r0)["desc"]
+                + results.get("full", r0)["ret"],
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
