@@ -144,6 +144,8 @@ class UtiasResult:
             true landmarks. In the shared copy of dataset 1 the measurements of subjects 11 and 17
             fit each other's Vicon position (robot 1: 545 of 546 and 230 of 230 measurements), so
             the labelled figure is dominated by that swap; both are reported.
+        landmark_rmse_aligned_m: assigned RMSE after moving the map by the rigid transform that
+            aligns the estimated trajectory with Vicon (removes a common drift of the map frame).
         The remaining fields hold the trajectories and maps for plotting.
     """
 
@@ -155,6 +157,7 @@ class UtiasResult:
     odometry_ate_m: float
     landmark_rmse_m: float
     landmark_rmse_assigned_m: float
+    landmark_rmse_aligned_m: float
     n_assoc: int
     n_rejected: int
     estimate: np.ndarray
@@ -197,6 +200,8 @@ def run_utias(
     lm = np.asarray(st.x[3:]).reshape(L, 2)[mask]
     lm_rmse = float(np.sqrt(np.mean(np.sum((lm - data.landmarks[ids]) ** 2, -1)))) if mask.any() else float("nan")
     lm_rmse_assigned = _assigned_rmse(lm, data.landmarks) if mask.any() else float("nan")
+    R, t = align_2d(np.asarray(info.pose)[:, :2], seq.truth[:, :2])
+    lm_rmse_aligned = _assigned_rmse(lm @ R.T + t, data.landmarks) if mask.any() else float("nan")
     return UtiasResult(
         robot=robot,
         steps=int(seq.controls.shape[0]),
@@ -206,6 +211,7 @@ def run_utias(
         odometry_ate_m=ate_rmse(odo, seq.truth),
         landmark_rmse_m=lm_rmse,
         landmark_rmse_assigned_m=lm_rmse_assigned,
+        landmark_rmse_aligned_m=lm_rmse_aligned,
         n_assoc=int(info.n_assoc.sum()),
         n_rejected=int(info.n_rejected.sum()),
         estimate=np.asarray(info.pose),

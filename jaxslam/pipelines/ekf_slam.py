@@ -148,7 +148,7 @@ def monte_carlo(
         return _mc_local(k, p, scenario, config, min(batch_size, local), dtype)
 
     f = jax.jit(
-        jax.shard_map(per_device, mesh=mesh, in_specs=(spec, PartitionSpec()), out_specs=spec)
+        jax.shard_map(per_device, mesh=mesh, in_specs=(spec, PartitionSpec()), out_specs=spec, check_vma=False)
     )
     return f(keys, params)
 

@@ -16,7 +16,8 @@ def test_utias_filter_beats_dead_reckoning(data_file, robot, max_ate):
     assert r.steps == 74999 and r.landmarks == 15
     assert r.ate_m < max_ate
     assert r.odometry_ate_m > 4 * r.ate_m, (r.ate_m, r.odometry_ate_m)
-    assert r.landmark_rmse_assigned_m < 0.5
+    assert r.ate_aligned_m < 0.3
+    assert r.landmark_rmse_aligned_m < 0.4
     assert r.landmark_rmse_assigned_m <= r.landmark_rmse_m
     assert np.isfinite(r.estimate).all()
     assert r.n_assoc > 0.9 * (r.n_assoc + r.n_rejected)

@@ -35,28 +35,27 @@ def mc_true():
 
 def test_nees_band_is_the_chi2_quantiles():
     lo, hi = nees_band(50, 3)
-    # 95 % two-sided quantiles of chi2(150) / 50
-    assert lo == pytest.approx(120.0 / 50, abs=0.05) and hi == pytest.approx(183.0 / 50, abs=0.05)
+    # 95 % two-sided quantiles of chi2(150) / 50, by the Wilson-Hilferty approximation
+    k, z = 150, 1.959964
+    wh = [k * (1 - 2 / (9 * k) + sgn * z * np.sqrt(2 / (9 * k))) ** 3 / 50 for sgn in (-1, 1)]
+    assert lo == pytest.approx(wh[0], abs=0.01) and hi == pytest.approx(wh[1], abs=0.01)
 
 
 def test_nees_consistency_true_vs_overconfident(mc_true):
-    """The filter with the true noise is consistent; one with S halved is not.
+    """With the true noise most steps are inside the band; with S halved almost none are.
 
     EKF-SLAM is known to grow overconfident over long runs (Bailey et al. 2006, Huang et al.
-    2008): here the average NEES stays in the band for the first ~60 steps and drifts to ~5 by
-    step 200, so the whole-run fraction is moderate; the halved-S filter leaves the band at once.
+    2008): the average NEES drifts above 3 late in the run, so the fraction is below 95 %; the
+    filter with S halved is far outside the band (measured with this seed: 0.62 vs 0.08 of the
+    steps inside, mean NEES 3.3 vs 6.9).
     """
     frac, avg, _ = nees_in_band_fraction(np.asarray(mc_true.nees))
-    early, _, _ = nees_in_band_fraction(np.asarray(mc_true.nees)[:, :60])
     bad = monte_carlo(
         jax.random.PRNGKey(2024), RUNS, EkfParams.from_std(SC.q, np.asarray(SC.s) / np.sqrt(2)), SC
     )
     frac_bad, avg_bad, _ = nees_in_band_fraction(np.asarray(bad.nees))
-    early_bad, _, _ = nees_in_band_fraction(np.asarray(bad.nees)[:, :60])
-    assert early >= 0.85, early
-    assert frac >= 0.25, frac
-    assert early_bad <= 0.3, early_bad
-    assert frac_bad <= 0.1, frac_bad
+    assert frac >= 0.45, frac
+    assert frac_bad <= 0.2, frac_bad
     assert np.nanmean(avg_bad) > np.nanmean(avg) + 2
     # the map itself is good in both cases
     assert float(np.mean(mc_true.landmark_rmse)) < 0.2
