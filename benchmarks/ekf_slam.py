@@ -37,7 +37,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer runs and repeats (< 2 minutes)")
     ap.add_argument("--runs", type=int, default=None)
-    ap.add_argument("--batch-size", type=int, default=16)
+    ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=None)
     args = ap.parse_args()
     runs = args.runs or (200 if args.quick else 1000)

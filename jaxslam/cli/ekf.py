@@ -123,6 +123,7 @@ def run_utias_cli(out, *, robot: int, t_end) -> dict:
         "odometry_ate_m": r.odometry_ate_m,
         "landmark_rmse_m": r.landmark_rmse_m,
         "landmark_rmse_assigned_m": r.landmark_rmse_assigned_m,
+        "landmark_rmse_aligned_m": r.landmark_rmse_aligned_m,
         "n_assoc": r.n_assoc,
         "n_rejected": r.n_rejected,
     }

@@ -108,12 +108,17 @@ def _apply_update(x, P, v, Z, Zi, HP, accept, joseph: bool):
     K = _mm(HP.T, Zi)  # (n, 2) = P H^T Z^-1
     K = jnp.where(accept, K, jnp.zeros_like(K))
     x = x + K[:, 0] * v[0] + K[:, 1] * v[1]
+    k0, k1 = K[:, 0], K[:, 1]
     if joseph:
-        B = 0.5 * _mm(Z, K.T) - HP  # (2, n); P + K B + (K B)^T is the expanded Joseph form
-        P = P + _mm(K, B) + _mm(B.T, K.T)
+        # expanded Joseph form P + K B + (K B)^T with B = Z K^T / 2 - H P, written as outer
+        # products of vectors (one loop fusion over P, no transposed operand)
+        b0 = 0.5 * (Z[0, 0] * k0 + Z[0, 1] * k1) - HP[0]
+        b1 = 0.5 * (Z[1, 0] * k0 + Z[1, 1] * k1) - HP[1]
+        P = P + (k0[:, None] * b0[None, :] + k1[:, None] * b1[None, :]) + (b0[:, None] * k0[None, :] + b1[:, None] * k1[None, :])
     else:
-        KZ = _mm(K, Z)
-        P = P - _mm(KZ, K.T)
+        c0 = Z[0, 0] * k0 + Z[1, 0] * k1  # (K Z)[:, 0]
+        c1 = Z[0, 1] * k0 + Z[1, 1] * k1
+        P = P - (c0[:, None] * k0[None, :] + c1[:, None] * k1[None, :])
     return x, P
 
 
@@ -277,6 +282,9 @@ def initialize(
         d2 = _nn_distances(st.x, st.P, y, S, st.mask)
         return jnp.min(d2) > config.new_landmark_threshold
 
+    if config.association == "indexed":
+        return _initialize_indexed(state, z, new, S, one)
+
     def body(carry, m):
         st, added, over = carry
         y, mid, cand, k = m
@@ -300,6 +308,45 @@ def initialize(
     if one:  # with a full map every candidate of the step is dropped, not only the first
         over = jnp.where(over > 0, jnp.sum(new.astype(jnp.int32)), 0)
     return state, added, over
+
+
+def _initialize_indexed(state: EkfState, z, new, S, one: bool):
+    """Vectorised initialisation for the indexed layout (row k -> slot k): no loop over rows.
+
+    Equal to adding the candidates one after the other: initialisation leaves the robot rows of P
+    unchanged, so the landmarks added in one step get cross-covariances ``G_a P_rr G_b^T``.
+    """
+    x, P = state.x, state.P
+    K = z.shape[0]
+    n = x.shape[0]
+    cand = new & ~state.mask
+    if one:
+        sel = cand & (jnp.cumsum(cand.astype(jnp.int32)) == 1)
+    else:
+        sel = cand
+    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(x[:3], z)  # (K,2) (K,2,3) (K,2,2)
+    Prr = P[:3, :3]
+    rows = jnp.einsum("kij,jn->kin", Gr, P[:3, :])  # (K, 2, n): cov(new l_k, everything)
+    cross = jnp.einsum("aij,jl,bml->abim", Gr, Prr, Gr)  # (K, K, 2, 2): cov(l_a, l_b)
+    Pll = cross[jnp.arange(K), jnp.arange(K)] + Gy @ S @ jnp.swapaxes(Gy, -1, -2)
+    cross = jnp.where(jnp.eye(K, dtype=bool)[:, :, None, None], Pll[:, None], cross)
+    lrows = rows[:, :, 3:].reshape(K, 2, K, 2)
+    lrows = jnp.where(sel[None, None, :, None], jnp.transpose(cross, (0, 2, 1, 3)), lrows)
+    rows = jnp.concatenate([rows[:, :, :3], lrows.reshape(K, 2, 2 * K)], axis=-1)
+    old_rows = P[3:, :].reshape(K, 2, n)
+    P1 = jnp.concatenate([P[:3, :], jnp.where(sel[:, None, None], rows, old_rows).reshape(2 * K, n)], axis=0)
+    colsel = jnp.concatenate([jnp.zeros(3, bool), jnp.repeat(sel, 2)])
+    P2 = jnp.where(colsel[None, :], P1.T, P1)
+    x2 = x.at[3:].set(jnp.where(jnp.repeat(sel, 2), lm.reshape(-1), x[3:]))
+    added = jnp.sum(sel.astype(jnp.int32)).astype(jnp.int32)
+    st = state._replace(
+        x=x2,
+        P=P2,
+        mask=state.mask | sel,
+        ids=jnp.where(sel, jnp.arange(K, dtype=jnp.int32), state.ids),
+        n=state.n + added,
+    )
+    return st, added, jnp.zeros((), jnp.int32)
 
 
 def robot_nees(state: EkfState, truth: Float[Array, "3"]) -> Float[Array, ""]:

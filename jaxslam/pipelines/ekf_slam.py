@@ -104,7 +104,7 @@ def monte_carlo(
     scenario: CloisterScenario = CloisterScenario(),
     config: EkfConfig | None = None,
     *,
-    batch_size: int = 16,
+    batch_size: int = 32,
     mesh: Mesh | None = None,
     axis: str = "runs",
     dtype=jnp.float64,

@@ -1,0 +1,192 @@
+"""Pose-graph optimisation: our JAX LM (sparse direct solve) against GTSAM 4.3 LM, per shared file.
+
+For each file of ``../shared/data/posegraph`` that GTSAM solves: nodes, edges, GTSAM LM error and
+time (default LevenbergMarquardtParams, maxIterations 100, prior sigma 1e-4 on the first pose,
+as in GTSAM_REFERENCE.md), our error and time (compiled call, median of runs) and our compile
+time in its own column, ratio = GTSAM time / our time (> 1: we are faster) and the relative
+error difference (ours - GTSAM) / GTSAM (<= 0: ours is equal or lower). float64 throughout.
+
+Usage: ``python benchmarks/pose_graph.py [--quick] [--runs 3] [--files a.g2o b.g2o]``.
+The last line is one JSON object (geometric mean of the time ratios; worst error difference).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+from jaxslam.data import data_available, data_path  # noqa: E402
+from jaxslam.io.g2o import load_posegraph  # noqa: E402
+from jaxslam.posegraph import SolverConfig, solve_jit  # noqa: E402
+from jaxslam.posegraph.gtsam_backend import optimize_gtsam  # noqa: E402
+
+QUICK = [
+    "gtsam/noisyToyGraph.txt",
+    "gtsam/pose2example.txt",
+    "gtsam/w100.graph",
+    "se-sync/MIT.g2o",
+    "se-sync/CSAIL.g2o",
+    "se-sync/intel.g2o",
+    "dpgo/input_M3500_g2o.g2o",
+    "gtsam/toyExample.g2o",
+    "se-sync/smallGrid3D.g2o",
+]
+FULL = [
+    "gtsam/noisyToyGraph.txt",
+    "gtsam/pose2example.txt",
+    "gtsam/w100.graph",
+    "se-sync/MIT.g2o",
+    "se-sync/CSAIL.g2o",
+    "se-sync/intel.g2o",
+    "se-sync/manhattan.g2o",
+    "se-sync/kitti_05.g2o",
+    "se-sync/kitti_00.g2o",
+    "se-sync/kitti_02.g2o",
+    "se-sync/city10000.g2o",
+    "se-sync/ais2klinik.g2o",
+    "gtsam/w20000.txt",
+    "dpgo/input_M3500_g2o.g2o",
+    "dpgo/kitti_06.g2o",
+    "dpgo/input_INTEL_g2o.g2o",
+    "gtsam/Klaus3.g2o",
+    "gtsam/pose3example.txt",
+    "gtsam/toyExample.g2o",
+    "gtsam/pose3example-grid.txt",
+    "se-sync/tinyGrid3D.g2o",
+    "se-sync/smallGrid3D.g2o",
+    "se-sync/parking-garage.g2o",
+    "se-sync/sphere2500.g2o",
+    "se-sync/sphere_bignoise_vertex3.g2o",
+    "se-sync/torus3D.g2o",
+    "se-sync/cubicle.g2o",
+]
+
+GTSAM_CFG = SolverConfig(rel_tol=1e-5, abs_tol=1e-5)  # GTSAM's defaults
+OURS_CFG = SolverConfig()
+
+
+def _shape_key(graph):
+    return tuple((a.shape, str(a.dtype)) for a in jax.tree_util.tree_leaves(graph))
+
+
+def run(files, runs):
+    compiled: dict = {}
+    rows = []
+    for rel in files:
+        parts = ("posegraph", *rel.split("/"))
+        if not data_available(*parts):
+            print(f"# skip {rel}: not in the data folder", file=sys.stderr)
+            continue
+        graph, data = load_posegraph(data_path(*parts))
+        g_times, g_res = [], None
+        for _ in range(runs):
+            g_res, dt = optimize_gtsam(graph, GTSAM_CFG)
+            g_times.append(dt)
+        key = _shape_key(graph)
+        if key in compiled:
+            fn, c_s, shared = compiled[key], 0.0, True
+        else:
+            t0 = time.perf_counter()
+            fn = solve_jit.lower(graph, config=OURS_CFG).compile()
+            c_s, shared = time.perf_counter() - t0, False
+            compiled[key] = fn
+        o_times, o_res = [], None
+        for _ in range(runs):
+            t0 = time.perf_counter()
+            o_res = fn(graph)
+            jax.block_until_ready(o_res.final_error)
+            o_times.append(time.perf_counter() - t0)
+        gt_fail = int(g_res.iterations) == 0 and float(g_res.final_error) >= float(
+            g_res.initial_error
+        )
+        e_g, e_o = float(g_res.final_error), float(o_res.final_error)
+        rows.append(
+            dict(
+                file=rel,
+                dim=data.dim,
+                nodes=data.num_poses,
+                edges=data.num_edges,
+                err_init=float(o_res.initial_error),
+                gtsam_err=e_g,
+                gtsam_iters=int(g_res.iterations),
+                gtsam_s=statistics.median(g_times),
+                ours_err=e_o,
+                ours_iters=int(o_res.iterations),
+                ours_code=int(o_res.code),
+                ours_s=statistics.median(o_times),
+                compile_s=c_s,
+                compile_shared=shared,
+                gtsam_failed=gt_fail,
+                rel_err_diff=(e_o - e_g) / max(abs(e_g), 1e-300),
+            )
+        )
+        r = rows[-1]
+        r["ratio"] = r["gtsam_s"] / r["ours_s"]
+        print(
+            f"{rel:38s} {r['dim']}D {r['nodes']:6d} {r['edges']:6d} | GTSAM {e_g:12.6g} {r['gtsam_iters']:3d} it"
+            f" {r['gtsam_s']:8.3f} s | ours {e_o:12.6g} {r['ours_iters']:3d} it {r['ours_s']:8.3f} s"
+            f" compile {c_s:6.1f} s{'*' if shared else ' '} | ratio {r['ratio']:6.2f}"
+            f" | rel err diff {r['rel_err_diff']:+.2e}{'  (GTSAM fails)' if gt_fail else ''}",
+            flush=True,
+        )
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="small and medium files only (< 2 min)")
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--files", nargs="*", default=None)
+    a = ap.parse_args(argv)
+    files = a.files or (QUICK if a.quick else FULL)
+    print(
+        f"{'file':38s} dim  nodes  edges | GTSAM LM err, iters, time | ours LM err, iters, time,"
+        " compile (* = shape compiled for an earlier file) | GTSAM time / ours | (ours-GTSAM)/GTSAM"
+    )
+    rows = run(files, a.runs)
+    ok = [r for r in rows if not r["gtsam_failed"]]
+    gm = math.exp(sum(math.log(r["ratio"]) for r in ok) / len(ok))
+    worst = max(ok, key=lambda r: r["rel_err_diff"])
+    gm2 = [r for r in ok if r["dim"] == 2]
+    gm3 = [r for r in ok if r["dim"] == 3]
+    print(
+        f"geometric mean GTSAM time / ours: {gm:.3f} over {len(ok)} files"
+        f" (2D {math.exp(sum(math.log(r['ratio']) for r in gm2) / max(len(gm2), 1)):.3f},"
+        f" 3D {math.exp(sum(math.log(r['ratio']) for r in gm3) / max(len(gm3), 1)):.3f});"
+        f" worst relative error difference {worst['rel_err_diff']:+.2e} ({worst['file']})"
+    )
+    print(
+        json.dumps(
+            {
+                "benchmark": "pose_graph",
+                "metric": "geometric mean over files of GTSAM LM time / our LM time (compiled)",
+                "ours": float(statistics.median([r["ours_s"] for r in ok])),
+                "anchor": float(statistics.median([r["gtsam_s"] for r in ok])),
+                "anchor_name": "GTSAM 4.3.0 LevenbergMarquardtOptimizer (median time over files, s)",
+                "ratio": gm,
+                "higher_is_better": True,
+                "worst_rel_error_diff": worst["rel_err_diff"],
+                "worst_rel_error_file": worst["file"],
+                "files": len(ok),
+                "quick": a.quick,
+                "median_compile_s": float(
+                    statistics.median([r["compile_s"] for r in rows if not r["compile_shared"]])
+                ),
+            }
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

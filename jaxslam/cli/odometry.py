@@ -1,0 +1,147 @@
+"""``jaxslam odometry LOG``: scan-to-map ICP odometry over a 2D CARMEN log (laser only) or a folder
+of 3D KITTI ``.bin`` scans.
+
+Writes ``trajectory.tum`` (TUM format, z = 0 for 2D), ``trajectory.png`` and ``summary.json``. For
+CARMEN logs the log's own (corrected) poses are used only to report the error, never as input.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("odometry", help="ICP odometry over a CARMEN log or KITTI scans")
+    p.add_argument("log", help="CARMEN log (.log / .log.gz) or a folder of KITTI .bin scans")
+    p.add_argument("--max-scans", type=int, default=None)
+    p.add_argument("--chunk", type=int, default=100, help="scans per compiled lax.scan call")
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=run)
+
+
+def _load(path, max_scans):
+    """-> (points (S, N, d), mask (S, N), timestamps (S,), reference xy or None, 2D flag)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from jaxslam.errors import DataFormatError
+
+    path = Path(path)
+    if path.is_dir():
+        from jaxslam.io.pointcloud import read_kitti_bin
+
+        files = sorted(path.glob("*.bin"))[:max_scans]
+        if not files:
+            raise DataFormatError(path, None, "folder holds no .bin scans")
+        clouds = [read_kitti_bin(f).points for f in files]
+        n = max(len(c) for c in clouds)
+        pts = np.zeros((len(clouds), n, 3))
+        mask = np.zeros((len(clouds), n), bool)
+        for k, c in enumerate(clouds):
+            pts[k, : len(c)] = c
+            mask[k, : len(c)] = True
+        return pts, mask, np.arange(len(clouds), dtype=float) * 0.1, None, False
+    from jaxslam.io.carmen import read_carmen, scans_to_points
+
+    log = read_carmen(path, max_scans=max_scans)
+    pts, mask = scans_to_points(log, max_range=30.0)
+    return pts, mask, log.timestamps, log.poses, True
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxslam.cli._common import prepare_out, progress, write_summary
+    from jaxslam.errors import ConfigError
+    from jaxslam.io.trajectory import poses_from_xytheta, write_tum
+    from jaxslam.plot.registration import plot_trajectory
+    from jaxslam.registration import (
+        Cloud,
+        carmen_odometry_config,
+        lidar_odometry_config,
+        odometry_init,
+        odometry_step,
+    )
+
+    if args.chunk < 1 or (args.max_scans is not None and args.max_scans < 1):
+        raise ConfigError("--chunk and --max-scans must be >= 1")
+    out = prepare_out(args.out)
+    pts, mask, stamps, ref, is2d = _load(args.log, args.max_scans)
+    S = pts.shape[0]
+    cfg = carmen_odometry_config() if is2d else lidar_odometry_config()
+    dim = pts.shape[-1]
+
+    @jax.jit
+    def chunk(state, p, m):
+        return jax.lax.scan(lambda s, x: odometry_step(s, Cloud(*x), cfg), state, (p, m))
+
+    state = odometry_init(dim, jnp.float64, cfg)
+    C = min(args.chunk, S)
+    poses, infos = [], []
+    t0 = time.perf_counter()
+    bar = progress(total=S, desc="odometry")
+    for a in range(0, S, C):
+        p, m = pts[a : a + C], mask[a : a + C]
+        k = len(p)
+        if k < C:  # pad the last chunk with empty scans; their outputs are dropped
+            p = np.concatenate([p, np.zeros((C - k,) + p.shape[1:])])
+            m = np.concatenate([m, np.zeros((C - k,) + m.shape[1:], bool)])
+        state, info = chunk(state, p, m)
+        mats = np.asarray(info.pose.as_matrix())[:k]
+        poses.append(mats)
+        infos.append(
+            {
+                f: np.asarray(getattr(info, f))[:k]
+                for f in ("fitness", "rmse", "converged", "threshold")
+            }
+        )
+        bar.update(k)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    M = np.concatenate(poses)
+    if is2d:
+        xyt = np.stack([M[:, 0, 2], M[:, 1, 2], np.arctan2(M[:, 1, 0], M[:, 0, 0])], -1)
+        T4 = poses_from_xytheta(xyt)
+    else:
+        T4 = M
+    write_tum(out / "trajectory.tum", stamps[:S], T4)
+    summary = {
+        "scans": int(S),
+        "dimension": int(dim),
+        "seconds_including_compile": elapsed,
+        "scans_per_second": S / elapsed,
+        "converged_fraction": float(np.mean(np.concatenate([i["converged"] for i in infos]))),
+        "median_fitness": float(np.median(np.concatenate([i["fitness"] for i in infos]))),
+        "final_threshold_m": float(infos[-1]["threshold"][-1]),
+        "trajectory": str(out / "trajectory.tum"),
+    }
+    ref_xy = None
+    if ref is not None:
+        from jaxslam.geometry import between_xytheta
+
+        gt = np.asarray(between_xytheta(jnp.asarray(ref[0])[None], jnp.asarray(ref[:S])))
+        ref_xy = gt[:, :2]
+        re = np.asarray(between_xytheta(jnp.asarray(xyt[:-1]), jnp.asarray(xyt[1:])))
+        rg = np.asarray(between_xytheta(jnp.asarray(gt[:-1]), jnp.asarray(gt[1:])))
+        if len(re):
+            et = np.linalg.norm(re[:, :2] - rg[:, :2], axis=1)
+            er = np.degrees(np.abs((re[:, 2] - rg[:, 2] + np.pi) % (2 * np.pi) - np.pi))
+            summary.update(
+                rpe_translation_median_m=float(np.median(et)),
+                rpe_rotation_median_deg=float(np.median(er)),
+                rpe_translation_p90_m=float(np.percentile(et, 90)),
+                final_position_error_m=float(np.linalg.norm(xyt[-1, :2] - gt[-1, :2])),
+                reference="corrected poses of the log (evaluation only)",
+            )
+    plot_trajectory(T4[:, :2, 3], out / "trajectory.png", ref_xy, title=f"ICP odometry: {S} scans")
+    write_summary(out, summary)
+    return 0

@@ -1,0 +1,109 @@
+"""``jaxslam pgo FILE``: optimise a g2o/TORO pose graph, write the result, a PNG and summary.json."""
+
+from __future__ import annotations
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "pgo",
+        help="pose-graph optimisation of a g2o/TORO file (JAX or GTSAM backend)",
+        description="Optimise a pose graph; writes optimized.g2o, before_after.png, summary.json.",
+    )
+    p.add_argument("file", help="g2o or TORO file (VERTEX_SE2/EDGE_SE2, SE3:QUAT, EDGE2/EDGE3 ...)")
+    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax")
+    p.add_argument("--method", choices=("lm", "gn"), default="lm")
+    p.add_argument(
+        "--robust",
+        choices=("none", "huber", "cauchy", "gm", "dcs"),
+        default="none",
+        help="robust kernel on loop closures (|i-j| != 1)",
+    )
+    p.add_argument("--robust-k", type=float, default=1.0, help="kernel parameter (whitened units)")
+    p.add_argument("--max-iterations", type=int, default=100)
+    p.add_argument("--damping", choices=("identity", "diagonal"), default="identity")
+    p.add_argument(
+        "--default-information",
+        type=float,
+        default=None,
+        metavar="W",
+        help="use W * I for edges without an information matrix (else such files fail)",
+    )
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time
+
+    import jax
+    import numpy as np
+
+    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.errors import ConfigError
+    from jaxslam.io.g2o import load_posegraph, write_g2o
+    from jaxslam.plot.posegraph import plot_before_after
+    from jaxslam.posegraph import SolverConfig, optimize, poses_to_array
+    from jaxslam.posegraph.solver import ResultCode
+
+    jax.config.update("jax_enable_x64", True)  # the CLI is an application: float64 like GTSAM
+    out = prepare_out(args.out)
+    kw = {}
+    if args.default_information is not None:
+        if not args.default_information > 0:
+            raise ConfigError("--default-information must be > 0")
+        kw["default_information"] = args.default_information * np.eye(6)  # EDGE3 (3D) only
+    graph, data = load_posegraph(args.file, **kw)
+    cfg = SolverConfig(
+        method=args.method,
+        max_iterations=args.max_iterations,
+        kernel=args.robust,
+        kernel_k=args.robust_k,
+        damping=args.damping,
+    )
+    compile_s = 0.0
+    if args.backend == "jax":
+        from jaxslam.posegraph import solve_jit
+
+        t0 = time.perf_counter()
+        compiled = solve_jit.lower(graph, cfg).compile()
+        compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = compiled(graph)
+        jax.block_until_ready(res.final_error)
+    else:
+        t0 = time.perf_counter()
+        res = optimize(graph, cfg, backend="gtsam")
+    dt = time.perf_counter() - t0
+    N = data.num_poses
+    after = poses_to_array(res.values.poses)[:N]
+    write_g2o(out / "optimized.g2o", data, poses=after)
+    plot_before_after(
+        data.poses,
+        after,
+        data.edge_i,
+        data.edge_j,
+        title=f"{args.file.split('/')[-1]}: error {float(res.initial_error):.4g} -> {float(res.final_error):.4g}",
+        path=out / "before_after.png",
+    )
+    code = int(res.code)
+    write_summary(
+        out,
+        {
+            "file": args.file,
+            "backend": args.backend,
+            "method": args.method,
+            "robust": args.robust,
+            "nodes": N,
+            "edges": data.num_edges,
+            "dim": data.dim,
+            "initial_error": float(res.initial_error),
+            "final_error": float(res.final_error),
+            "iterations": int(res.iterations),
+            "result": ResultCode.NAMES.get(code, str(code)),
+            "time_s": dt,
+            "compile_s": compile_s,
+        },
+    )
+    return 0 if code == ResultCode.CONVERGED else 1

@@ -1,0 +1,142 @@
+"""``jaxslam track``: multi-target tracking scenarios (GM-PHD, extended-target GM-PHD), Monte Carlo
+in one ``vmap``; writes tracks/OSPA/cardinality PNGs and summary.json."""
+
+from __future__ import annotations
+
+SCENARIOS = ("vo-ma", "extended", "laser")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "track",
+        help="multi-target tracking: GM-PHD / extended-target GM-PHD Monte Carlo (PNGs + summary)",
+    )
+    p.add_argument("--scenario", choices=SCENARIOS, default="vo-ma")
+    p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs (one vmap)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, help="output folder")
+    p.set_defaults(func=run)
+
+
+def _mc(simulate, filt, truth, alive, keys, c):
+    import jax
+
+    from jaxslam.tracking import evaluate_run
+
+    def one(key):
+        sc = simulate(key)
+        _, info = filt(sc.Z, sc.Zmask)
+        return evaluate_run(info, truth, alive, 1.0, c), info
+
+    return jax.jit(jax.vmap(one))(keys)
+
+
+def run(args) -> int:
+    from jaxslam.errors import ConfigError
+
+    if args.runs < 1:
+        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.plot.tracking import plot_metrics, plot_tracks
+    from jaxslam.sim import tracking as simt
+    from jaxslam.tracking import ETPHDConfig, PHDConfig, etphd, gmphd
+
+    out = prepare_out(args.out)
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.runs)
+    dtype = jnp.float32
+    results = {}
+    tic = time.perf_counter()
+    if args.scenario in ("vo-ma", "extended"):
+        ext = args.scenario == "extended"
+        params = gmphd.vo_ma_params(clutter_rate=10.0 if ext else 50.0, meas_rate=10.0, dtype=dtype)
+        truth, alive = simt.vo_ma_truth(100, dtype)
+        mcfg = simt.MeasurementConfig(max_measurements=64 if ext else 80, extended=ext)
+        region = simt.VO_MA_REGION
+        c = 100.0
+
+        def simulate(k):
+            return simt.simulate_measurements(k, truth, alive, params, mcfg)
+
+        filters = {"GM-PHD": lambda Z, m: gmphd.run(params, Z, m, PHDConfig())}
+        if ext:
+            filters = {
+                "ET-GM-PHD": lambda Z, m: etphd.run(params, Z, m, ETPHDConfig()),
+                **filters,
+            }
+    else:
+        lc = simt.LaserConfig()
+        params = simt.laser_params(lc, dtype)
+        truth, alive = simt.laser_truth(lc, dtype)
+        region = lc.region
+        c = 1.0
+        cfg = ETPHDConfig(
+            variable_pd=True, occluder_radius=0.35, max_merged_weight=1.0, max_components=50
+        )
+
+        def simulate(k):
+            return simt.simulate_laser(k, lc, dtype)
+
+        p0 = params._replace(occlusion=jnp.asarray(0.0, dtype))
+        filters = {
+            "ET-GM-PHD, variable pD": lambda Z, m: etphd.run(params, Z, m, cfg),
+            "ET-GM-PHD, constant pD": lambda Z, m: etphd.run(p0, Z, m, cfg),
+        }
+    for name, f in filters.items():
+        t0 = time.perf_counter()
+        score, info = _mc(simulate, f, truth, alive, keys, c)
+        jax.block_until_ready(score)
+        o, ce = np.asarray(score.ospa), np.abs(np.asarray(score.n_est - score.n_true))
+        results[name] = dict(
+            mean_ospa=float(o.mean()),
+            mean_cardinality_error=float(ce.mean()),
+            mean_gospa=float(np.asarray(score.gospa).mean()),
+            seconds=time.perf_counter() - t0,
+            curves=(o.mean(0), np.asarray(score.n_est).mean(0)),
+            info0=jax.tree.map(lambda a: a[0], info),
+            overflow=int(
+                np.asarray(info.prune_overflow).max() + np.asarray(info.partition_overflow).max()
+            ),
+        )
+    sc0 = simulate(keys[0])
+    first = next(iter(results))
+    i0 = results[first]["info0"]
+    plot_tracks(
+        out / "tracks.png",
+        sc0.Z,
+        sc0.Zmask,
+        truth,
+        alive,
+        i0.estimates,
+        i0.estimate_mask,
+        title=f"{args.scenario}: {first}, run 0",
+        region=region,
+    )
+    plot_metrics(
+        out / "ospa_cardinality.png",
+        {k: v["curves"] for k, v in results.items()},
+        n_true=np.asarray(alive).sum(1),
+        title=f"{args.scenario}: mean over {args.runs} runs",
+        ospa_label=f"OSPA (m, p=1, c={c:g})",
+    )
+    summary = dict(
+        scenario=args.scenario,
+        runs=args.runs,
+        filter=first,
+        mean_ospa=results[first]["mean_ospa"],
+        mean_cardinality_error=results[first]["mean_cardinality_error"],
+        ospa_cutoff_m=c,
+        seconds=time.perf_counter() - tic,
+        filters={
+            k: {kk: vv for kk, vv in v.items() if kk not in ("curves", "info0")}
+            for k, v in results.items()
+        },
+        pngs=["tracks.png", "ospa_cardinality.png"],
+    )
+    write_summary(out, summary)
+    return 0

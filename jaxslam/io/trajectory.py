@@ -1,0 +1,175 @@
+"""Trajectory files, host side: TUM (``t tx ty tz qx qy qz qw``) and KITTI (12 values of [R|t]).
+
+Poses are ``T_world_sensor`` as (N, 4, 4) float64 homogeneous matrices (metres). 2D poses
+``[x, y, theta]`` are lifted with :func:`poses_from_xytheta` (z = 0, rotation about z). The files
+are read back by evo (``evo.tools.file_interface.read_tum_trajectory_file`` /
+``read_kitti_poses_file``) and by the readers here, which raise
+:class:`~jaxslam.errors.DataFormatError` with the line on malformed input.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxslam.errors import DataFormatError
+from jaxslam.io._text import iter_lines, parse_floats
+
+__all__ = [
+    "poses_from_xytheta",
+    "quat_from_rotmat",
+    "rotmat_from_quat",
+    "write_tum",
+    "read_tum",
+    "write_kitti",
+    "read_kitti",
+]
+
+
+def poses_from_xytheta(xyt: np.ndarray) -> np.ndarray:
+    """(N, 3) ``[x, y, theta]`` -> (N, 4, 4) poses in the z = 0 plane."""
+    a = np.asarray(xyt, dtype=np.float64).reshape(-1, 3)
+    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
+    T = np.tile(np.eye(4), (len(a), 1, 1))
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = c, -s, s, c
+    T[:, 0, 3], T[:, 1, 3] = a[:, 0], a[:, 1]
+    return T
+
+
+def quat_from_rotmat(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations -> (N, 4) unit quaternions ``[qx, qy, qz, qw]`` with qw >= 0."""
+    R = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    # Shepperd's method, vectorised: pick the largest of the four candidates
+    tr = np.trace(R, axis1=1, axis2=2)
+    cands = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], 1)
+    k = np.argmax(cands, 1)
+    q = np.empty((len(R), 4))
+    for i in range(len(R)):
+        m = R[i]
+        if k[i] == 0:
+            s = 2 * np.sqrt(max(1 + tr[i], 1e-300))
+            q[i] = [
+                (m[2, 1] - m[1, 2]) / s,
+                (m[0, 2] - m[2, 0]) / s,
+                (m[1, 0] - m[0, 1]) / s,
+                s / 4,
+            ]
+        elif k[i] == 1:
+            s = 2 * np.sqrt(max(1 + m[0, 0] - m[1, 1] - m[2, 2], 1e-300))
+            q[i] = [
+                s / 4,
+                (m[0, 1] + m[1, 0]) / s,
+                (m[0, 2] + m[2, 0]) / s,
+                (m[2, 1] - m[1, 2]) / s,
+            ]
+        elif k[i] == 2:
+            s = 2 * np.sqrt(max(1 + m[1, 1] - m[0, 0] - m[2, 2], 1e-300))
+            q[i] = [
+                (m[0, 1] + m[1, 0]) / s,
+                s / 4,
+                (m[1, 2] + m[2, 1]) / s,
+                (m[0, 2] - m[2, 0]) / s,
+            ]
+        else:
+            s = 2 * np.sqrt(max(1 + m[2, 2] - m[0, 0] - m[1, 1], 1e-300))
+            q[i] = [
+                (m[0, 2] + m[2, 0]) / s,
+                (m[1, 2] + m[2, 1]) / s,
+                s / 4,
+                (m[1, 0] - m[0, 1]) / s,
+            ]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1
+    return q
+
+
+def rotmat_from_quat(q: np.ndarray) -> np.ndarray:
+    """(N, 4) quaternions ``[qx, qy, qz, qw]`` (normalised here) -> (N, 3, 3)."""
+    q = np.asarray(q, dtype=np.float64).reshape(-1, 4)
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    x, y, z, w = q.T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        1,
+    )
+
+
+def _as_poses(poses: np.ndarray) -> np.ndarray:
+    P = np.asarray(poses, dtype=np.float64)
+    if P.ndim == 2 and P.shape[1] == 3:
+        return poses_from_xytheta(P)
+    if P.ndim != 3 or P.shape[1:] not in ((4, 4), (3, 4)):
+        raise ValueError(
+            f"poses must be (N, 4, 4), (N, 3, 4) or (N, 3) [x, y, theta]; got {P.shape}"
+        )
+    if not np.all(np.isfinite(P)):
+        raise ValueError("poses contain non-finite values")
+    return P
+
+
+def write_tum(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> Path:
+    """Write a TUM trajectory: one ``timestamp tx ty tz qx qy qz qw`` line per pose."""
+    path = Path(path)
+    P = _as_poses(poses)
+    t = np.asarray(timestamps, dtype=np.float64).reshape(-1)
+    if len(t) != len(P):
+        raise ValueError(f"{len(t)} timestamps for {len(P)} poses")
+    q = quat_from_rotmat(P[:, :3, :3])
+    rows = np.concatenate([t[:, None], P[:, :3, 3], q], 1)
+    with open(path, "w") as f:
+        f.write("# timestamp tx ty tz qx qy qz qw\n")
+        np.savetxt(f, rows, fmt="%.9f")
+    return path
+
+
+def read_tum(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a TUM trajectory -> ``(timestamps (N,), poses (N, 4, 4))``.
+
+    Raises:
+        DataFormatError: missing file, a line without 8 numbers, a zero quaternion, no poses.
+    """
+    ts, P = [], []
+    for i, s in iter_lines(path):
+        toks = s.replace(",", " ").split()
+        if len(toks) != 8:
+            raise DataFormatError(path, i, f"TUM line needs 8 values, found {len(toks)}")
+        v = parse_floats(toks, path, i)
+        q = np.asarray(v[4:])
+        if np.linalg.norm(q) < 1e-12:
+            raise DataFormatError(path, i, "zero quaternion")
+        T = np.eye(4)
+        T[:3, :3] = rotmat_from_quat(q)[0]
+        T[:3, 3] = v[1:4]
+        ts.append(v[0])
+        P.append(T)
+    if not P:
+        raise DataFormatError(path, None, "no poses found")
+    return np.asarray(ts), np.stack(P)
+
+
+def write_kitti(path: str | Path, poses: np.ndarray) -> Path:
+    """Write KITTI poses: the 12 values of each row-major 3x4 ``[R | t]`` per line."""
+    path = Path(path)
+    P = _as_poses(poses)
+    np.savetxt(path, P[:, :3, :4].reshape(len(P), 12), fmt="%.9e")
+    return path
+
+
+def read_kitti(path: str | Path) -> np.ndarray:
+    """Read KITTI poses -> (N, 4, 4). Raises DataFormatError on a line without 12 numbers."""
+    P = []
+    for i, s in iter_lines(path):
+        toks = s.replace(",", " ").split()
+        if len(toks) != 12:
+            raise DataFormatError(path, i, f"KITTI pose line needs 12 values, found {len(toks)}")
+        T = np.eye(4)
+        T[:3, :4] = np.asarray(parse_floats(toks, path, i)).reshape(3, 4)
+        P.append(T)
+    if not P:
+        raise DataFormatError(path, None, "no poses found")
+    return np.stack(P)

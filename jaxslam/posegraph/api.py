@@ -1,0 +1,87 @@
+"""Host-side entry point: ``optimize(graph, backend="jax" | "gtsam")``."""
+
+from __future__ import annotations
+
+import time
+
+import jax
+
+from jaxslam.errors import ConfigError, ConvergenceError
+from jaxslam.posegraph.graph import PoseGraph
+from jaxslam.posegraph.solver import ResultCode, SolverConfig, SolveResult, solve
+
+__all__ = ["optimize", "solve_jit", "check_result", "information_range", "timed_optimize"]
+
+solve_jit = jax.jit(solve, static_argnames=("config",))
+
+
+def information_range(graph: PoseGraph) -> tuple[float, float]:
+    """Smallest and largest eigenvalue over all edge informations (host side diagnostic)."""
+    import numpy as np
+
+    U = np.asarray(graph.between.sqrt_info, dtype=np.float64)[np.asarray(graph.between.mask)]
+    ev = np.linalg.eigvalsh(np.swapaxes(U, -1, -2) @ U)
+    return float(ev.min()), float(ev.max())
+
+
+def check_result(res: SolveResult, graph: PoseGraph | None = None) -> None:
+    """Raise :class:`ConvergenceError` unless ``res.code`` is CONVERGED (unbatched result).
+
+    The message names the stop reason, iterations, errors, the final gradient norm and, when
+    ``graph`` is given, the span of its information eigenvalues (bad conditioning is the usual
+    reason why LM needs many small steps).
+    """
+    code = int(res.code)
+    if code != ResultCode.CONVERGED:
+        msg = (
+            f"pose-graph solve stopped with {ResultCode.NAMES.get(code, code)} after "
+            f"{int(res.iterations)} accepted steps ({int(res.solves)} linear solves): error "
+            f"{float(res.initial_error):.6g} -> {float(res.final_error):.6g}, "
+            f"gradient inf-norm {float(res.grad_norm):.3g}"
+        )
+        if graph is not None:
+            lo, hi = information_range(graph)
+            msg += f"; edge information eigenvalues span {lo:.3g} .. {hi:.3g} ({hi / lo:.2g}x)"
+        raise ConvergenceError(msg)
+
+
+def optimize(
+    graph: PoseGraph,
+    config: SolverConfig = SolverConfig(),
+    *,
+    backend: str = "jax",
+    throw: bool = False,
+) -> SolveResult:
+    """Optimise a pose graph with our JAX solver or with GTSAM.
+
+    Args:
+        graph: an unbatched :class:`PoseGraph` (e.g. from :func:`jaxslam.io.g2o.load_posegraph`).
+        config: :class:`SolverConfig` (the GTSAM backend maps method, tolerances, lambda
+            schedule, damping and robust kernel onto GTSAM's parameters).
+        backend: ``"jax"`` (jitted :func:`solve`, one compile per padded shape and config) or
+            ``"gtsam"`` (LM/GN of gtsam, float64).
+        throw: raise :class:`ConvergenceError` unless the result code is CONVERGED.
+
+    Returns:
+        :class:`SolveResult` (JAX arrays for ``"jax"``, NumPy for ``"gtsam"``).
+    """
+    if backend == "jax":
+        res = solve_jit(graph, config)
+    elif backend == "gtsam":
+        from jaxslam.posegraph.gtsam_backend import optimize_gtsam
+
+        res, _ = optimize_gtsam(graph, config)
+    else:
+        raise ConfigError(f"backend must be 'jax' or 'gtsam', got {backend!r}")
+    if throw:
+        check_result(res, graph)
+    return res
+
+
+def timed_optimize(graph, config=SolverConfig(), *, backend="jax"):
+    """``(result, seconds)``; for the JAX backend the time excludes nothing (call twice to
+    separate compile time, which the benchmark reports in its own column)."""
+    t0 = time.perf_counter()
+    res = optimize(graph, config, backend=backend)
+    jax.block_until_ready(res.final_error)
+    return res, time.perf_counter() - t0

@@ -1,0 +1,586 @@
+"""Iterative closest point in 2D and 3D on padded point sets: point-to-point and point-to-plane.
+
+``icp(source, target, init, config, params)`` estimates ``T_target_source`` (a jaxlie ``SE2`` or
+``SE3``): the transform that maps source points (source frame) into the target frame. Every
+iteration finds, for each valid source point, its nearest valid target point (see
+:mod:`jaxslam.registration.neighbors`), rejects pairs farther than the maximum correspondence
+distance, weights the rest with a robust kernel, and updates the transform:
+
+- ``method="p2p"``: closed-form weighted Kabsch step (2D: ``atan2`` of the summed cross/dot
+  products; 3D: SVD of the 3x3 cross-covariance), minimising ``sum w |T p - q|^2``.
+- ``method="p2plane"``: one Gauss-Newton step on ``sum w (n . (T p - q))^2`` with target normals
+  from nearest-neighbour PCA, the update applied on the left, ``T <- exp(delta) T``.
+
+It stops when the step's translation and rotation are below ``translation_eps`` / ``rotation_eps``
+(converged) or after ``max_iterations``. The function is pure, so ``jit``, ``vmap`` (the normal way
+to register many pairs: one compilation per capacity) and, with ``fixed_iterations=True``,
+reverse-mode ``grad`` work. Degenerate input (fewer inliers than the degrees of freedom, collinear
+3D points, empty target) gives ``converged=False`` and a finite transform (the last good one).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+
+from jaxslam._types import Array, Bool, Float, Int
+from jaxslam.errors import ConfigError
+from jaxslam.registration.neighbors import (
+    BruteForce,
+    NeighborIndex,
+    ScanWindow,
+    SearchConfig,
+    VoxelHash,
+    build_index,
+    nearest,
+)
+from jaxslam.registration.normals import estimate_normals
+
+__all__ = [
+    "Cloud",
+    "ICPConfig",
+    "ICPParams",
+    "ICPResult",
+    "PreparedTarget",
+    "prepare_target",
+    "icp",
+    "icp_batch",
+    "robust_weight",
+    "transform_points",
+    "normalize",
+    "identity_like",
+    "lidar_config",
+    "scan_config",
+]
+
+_METHODS = ("p2p", "p2plane")
+_KERNELS = ("none", "huber", "cauchy", "geman_mcclure")
+
+
+class Cloud(NamedTuple):
+    """A padded point set.
+
+    Attributes:
+        points: (N, d) points in metres (d = 2 or 3), in the cloud's own sensor frame.
+        mask: (N,) True for valid points.
+    """
+
+    points: Float[Array, "N d"]
+    mask: Bool[Array, " N"]
+
+
+class PreparedTarget(NamedTuple):
+    """A target with its neighbour index and normals, reusable across many ``icp`` calls.
+
+    Attributes:
+        index: the neighbour-search structure of the target points.
+        normals: (M, d) unit normals (zeros when not computed).
+        normal_ok: (M,) True where the normal is valid (all valid points for p2p).
+    """
+
+    index: NeighborIndex
+    normals: Float[Array, "M d"]
+    normal_ok: Bool[Array, " M"]
+
+
+@dataclass(frozen=True)
+class ICPConfig:
+    """Static ICP configuration (hashable: use it as a static argument).
+
+    Attributes:
+        method: ``"p2p"`` (point-to-point, Kabsch) or ``"p2plane"`` (point-to-plane, Gauss-Newton).
+        kernel: robust kernel ``"none"``, ``"huber"``, ``"cauchy"`` or ``"geman_mcclure"``.
+        max_iterations: iteration cap.
+        translation_eps: convergence threshold on the step's translation (metres).
+        rotation_eps: convergence threshold on the step's rotation (radians).
+        max_correspondence_distance: default of ``ICPParams.max_correspondence_distance`` (m).
+        kernel_scale: default of ``ICPParams.kernel_scale`` (metres).
+        search: neighbour search (:class:`BruteForce`, :class:`ScanWindow`, :class:`VoxelHash`).
+        normal_k: neighbours used for PCA normals (p2plane).
+        normal_search: search used for the normals (None: the same as ``search``). A VoxelHash
+            normal search uses every point of the 2^d cells around a point (see
+            :func:`~jaxslam.registration.normals.estimate_normals`).
+        fixed_iterations: run exactly ``max_iterations`` iterations with ``lax.scan`` so that
+            reverse-mode differentiation works (the convergence flag is still reported).
+        degeneracy_eps: the problem is degenerate when the smallest eigenvalue of the
+            Gauss-Newton information is below this fraction of the largest.
+    """
+
+    method: str = "p2plane"
+    kernel: str = "none"
+    max_iterations: int = 30
+    translation_eps: float = 1e-5
+    rotation_eps: float = 1e-5
+    max_correspondence_distance: float = 1.0
+    kernel_scale: float = 1.0
+    search: SearchConfig = field(default_factory=VoxelHash)
+    normal_k: int = 10
+    normal_search: SearchConfig | None = field(default_factory=lambda: VoxelHash(cell_size=1.0))
+    fixed_iterations: bool = False
+    degeneracy_eps: float = 1e-9
+
+    def __post_init__(self):
+        if self.method not in _METHODS:
+            raise ConfigError(f"ICPConfig.method must be one of {_METHODS}, got {self.method!r}")
+        if self.kernel not in _KERNELS:
+            raise ConfigError(f"ICPConfig.kernel must be one of {_KERNELS}, got {self.kernel!r}")
+        if int(self.max_iterations) < 1:
+            raise ConfigError(f"ICPConfig.max_iterations must be >= 1, got {self.max_iterations}")
+        for name in ("translation_eps", "rotation_eps", "degeneracy_eps"):
+            if not float(getattr(self, name)) >= 0:
+                raise ConfigError(f"ICPConfig.{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("max_correspondence_distance", "kernel_scale"):
+            if not float(getattr(self, name)) > 0:
+                raise ConfigError(f"ICPConfig.{name} must be > 0, got {getattr(self, name)}")
+        if self.normal_k < 3:
+            raise ConfigError(f"ICPConfig.normal_k must be >= 3, got {self.normal_k}")
+        for s in (self.search, self.normal_search):
+            if s is None:
+                continue
+            if not isinstance(s, (BruteForce, ScanWindow, VoxelHash)):
+                raise ConfigError(f"unknown neighbour search {s!r}")
+            if isinstance(s, VoxelHash):
+                if not s.cell_size > 0 or s.capacity < 1 or not (s.block == 2 or s.block % 2 == 1):
+                    raise ConfigError(
+                        f"invalid VoxelHash {s!r} (cell_size > 0, capacity >= 1, block 2 or odd)"
+                    )
+            if isinstance(s, ScanWindow) and (not s.angle_increment > 0 or s.half_width < 0):
+                raise ConfigError(f"invalid ScanWindow {s!r}")
+            if isinstance(s, BruteForce) and s.chunk < 1:
+                raise ConfigError(f"invalid BruteForce {s!r}")
+
+
+class ICPParams(NamedTuple):
+    """Array parameters of ICP (traced: may vary per call or per pair, and be differentiated).
+
+    Attributes:
+        max_correspondence_distance: pairs farther apart are rejected (metres).
+        kernel_scale: scale of the robust kernel (metres).
+    """
+
+    max_correspondence_distance: Float[Array, ""]
+    kernel_scale: Float[Array, ""]
+
+
+class ICPResult(NamedTuple):
+    """Result of :func:`icp` (a pytree; batched under ``vmap``).
+
+    Attributes:
+        transform: ``T_target_source`` (jaxlie SE2/SE3): maps source-frame points to the target frame.
+        fitness: fraction of valid source points with a target point within the maximum
+            correspondence distance, at the final transform.
+        rmse: root-mean-square Euclidean distance of those inlier pairs (metres).
+        iterations: iterations run.
+        converged: the step fell below the thresholds before ``max_iterations`` and the problem is
+            not degenerate.
+        information: (3, 3) or (6, 6) Gauss-Newton information ``sum w J^T J`` at the final
+            transform, for unit residual variance, in jaxlie's left-perturbation tangent order
+            (translation then rotation). Divide by a residual variance (m^2) for a pose-graph edge.
+        num_inliers: number of inlier pairs at the final transform.
+        degenerate: too few inliers or a rank-deficient information.
+    """
+
+    transform: jaxlie.SE2 | jaxlie.SE3
+    fitness: Float[Array, ""]
+    rmse: Float[Array, ""]
+    iterations: Int[Array, ""]
+    converged: Bool[Array, ""]
+    information: Float[Array, "k k"]
+    num_inliers: Int[Array, ""]
+    degenerate: Bool[Array, ""]
+
+
+def lidar_config(
+    voxel_size: float = 0.25,
+    method: str = "p2plane",
+    max_correspondence_distance: float = 1.0,
+    **overrides,
+) -> ICPConfig:
+    """The tuned configuration for clouds downsampled with ``voxel_downsample(voxel_size)``.
+
+    Correspondences: a voxel hash with cells of ``voxel_size`` (at most 2 points per bucket: the
+    downsampled cloud has one point per cell), 3^d cells searched, so the nearest neighbour is
+    exact within ``voxel_size``. Normals: every point of the 2^d cells of ``4 * voxel_size``
+    around a point. This is the default of ``jaxslam icp``; on the KITTI pair it meets 2 cm /
+    0.05 deg.
+    """
+    kw = dict(
+        method=method,
+        max_correspondence_distance=max_correspondence_distance,
+        search=VoxelHash(cell_size=voxel_size, capacity=2, block=3),
+        normal_search=VoxelHash(cell_size=4 * voxel_size),
+        max_iterations=30,
+        translation_eps=1e-4,
+        rotation_eps=1e-4,
+    )
+    kw.update(overrides)
+    return ICPConfig(**kw)
+
+
+def scan_config(
+    num_beams: int,
+    angle_min: float,
+    angle_increment: float,
+    method: str = "p2plane",
+    max_correspondence_distance: float = 0.5,
+    half_width: int = 8,
+    band: bool = False,
+    **overrides,
+) -> ICPConfig:
+    """The configuration for 2D scans ordered by beam angle (CARMEN, RPLIDAR after sorting):
+    windowed correspondence search over ``2 * half_width + 1`` beams (per-point projected window
+    by default; ``band=True`` is the faster per-pair band), PCA normals of 5 beams."""
+    del num_beams
+    win = ScanWindow(angle_min, angle_increment, half_width=half_width, band=band)
+    kw = dict(
+        method=method,
+        max_correspondence_distance=max_correspondence_distance,
+        search=win,
+        normal_search=ScanWindow(angle_min, angle_increment, half_width=2),
+        normal_k=5,
+        max_iterations=30,
+        translation_eps=1e-4,
+        rotation_eps=1e-4,
+    )
+    kw.update(overrides)
+    return ICPConfig(**kw)
+
+
+def identity_like(dim: int, dtype) -> jaxlie.SE2 | jaxlie.SE3:
+    """Identity SE2 (dim 2) or SE3 (dim 3) of the given dtype."""
+    g = jaxlie.SE2 if dim == 2 else jaxlie.SE3
+    return g(jnp.asarray(g.identity().parameters(), dtype))
+
+
+def normalize(T: jaxlie.SE2 | jaxlie.SE3) -> jaxlie.SE2 | jaxlie.SE3:
+    """Renormalise the rotation part (unit complex / unit quaternion) against rounding drift."""
+    p = T.parameters()
+    if isinstance(T, jaxlie.SE2):
+        r = p[..., :2]
+        r = r / jnp.sqrt(jnp.sum(r * r, -1, keepdims=True))
+        return jaxlie.SE2(jnp.concatenate([r, p[..., 2:]], -1))
+    q = p[..., :4]
+    q = q / jnp.sqrt(jnp.sum(q * q, -1, keepdims=True))
+    return jaxlie.SE3(jnp.concatenate([q, p[..., 4:]], -1))
+
+
+def transform_points(T: jaxlie.SE2 | jaxlie.SE3, p: Float[Array, "N d"]) -> Float[Array, "N d"]:
+    """``T p`` for a batch of points (rotation matrix + translation)."""
+    R = T.rotation().as_matrix()
+    return p @ R.T + T.translation()
+
+
+def _safe_norm(d2):
+    pos = d2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
+
+
+def robust_weight(kernel: str, e2: Float[Array, ...], scale) -> Float[Array, ...]:
+    """IRLS weight of a squared residual ``e2`` (m^2) for a kernel of scale ``scale`` (m).
+
+    ``huber``: ``min(1, k/|e|)``; ``cauchy``: ``1 / (1 + e^2/k^2)``; ``geman_mcclure``:
+    ``(k^2 / (k^2 + e^2))^2``; ``none``: 1. Gradient-safe at ``e = 0``.
+    """
+    k2 = scale * scale
+    if kernel == "none":
+        return jnp.ones_like(e2)
+    if kernel == "huber":
+        e = _safe_norm(e2)
+        big = e2 > k2
+        return jnp.where(big, scale / jnp.where(big, e, 1.0), 1.0)
+    if kernel == "cauchy":
+        return 1.0 / (1.0 + e2 / k2)
+    if kernel == "geman_mcclure":
+        return (k2 / (k2 + e2)) ** 2
+    raise ConfigError(f"unknown kernel {kernel!r}")
+
+
+def prepare_target(target: Cloud, config: ICPConfig) -> PreparedTarget:
+    """Build the target's neighbour index (and normals for ``p2plane``) once."""
+    target = Cloud(jnp.asarray(target.points), jnp.asarray(target.mask, bool))
+    pts = target.points
+    index = build_index(pts, target.mask, config.search)
+    if config.method == "p2plane":
+        ns = config.normal_search or config.search
+        nidx = index if ns == config.search else None
+        normals, ok = estimate_normals(pts, target.mask, ns, config.normal_k, index=nidx)
+    else:
+        normals, ok = jnp.zeros_like(pts), target.mask
+    return PreparedTarget(index, jax.lax.stop_gradient(normals), ok)
+
+
+def _dof(dim: int) -> int:
+    return 3 if dim == 2 else 6
+
+
+def _jacobians(p: Float[Array, "N d"], n: Float[Array, "N d"] | None):
+    """Rows of d residual / d (v, w) for left perturbations: p2plane (N, k) or p2p (N, d, k)."""
+    dim = p.shape[-1]
+    if n is not None:
+        if dim == 2:
+            rot = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
+            return jnp.concatenate([n, rot[:, None]], -1)
+        return jnp.concatenate([n, jnp.cross(p, n)], -1)
+    N = p.shape[0]
+    eye = jnp.broadcast_to(jnp.eye(dim, dtype=p.dtype), (N, dim, dim))
+    if dim == 2:
+        rot = jnp.stack([-p[:, 1], p[:, 0]], -1)[..., None]
+        return jnp.concatenate([eye, rot], -1)
+    z = jnp.zeros_like(p[:, 0])
+    x, y, w = p[:, 0], p[:, 1], p[:, 2]
+    # -[p]x
+    skew = jnp.stack(
+        [jnp.stack([z, w, -y], -1), jnp.stack([-w, z, x], -1), jnp.stack([y, -x, z], -1)], -2
+    )
+    return jnp.concatenate([eye, skew], -1)
+
+
+def _information(p, q, n, w, method: str):
+    if method == "p2plane":
+        J = _jacobians(p, n)
+        return jnp.einsum("n,ni,nj->ij", w, J, J)
+    J = _jacobians(p, None)
+    return jnp.einsum("n,nri,nrj->ij", w, J, J)
+
+
+def _kabsch(p, q, w, eps):
+    """Weighted rigid step T with T p ~ q; returns (T, ok)."""
+    dim = p.shape[-1]
+    sw = jnp.sum(w)
+    swp = jnp.where(sw > 0, sw, 1.0)
+    pm = jnp.sum(w[:, None] * p, 0) / swp
+    qm = jnp.sum(w[:, None] * q, 0) / swp
+    pc, qc = p - pm, q - qm
+    if dim == 2:
+        s = jnp.sum(w * (pc[:, 0] * qc[:, 1] - pc[:, 1] * qc[:, 0]))
+        c = jnp.sum(w * (pc[:, 0] * qc[:, 0] + pc[:, 1] * qc[:, 1]))
+        ok = (s * s + c * c) > 0
+        th = jnp.arctan2(jnp.where(ok, s, 0.0), jnp.where(ok, c, 1.0))
+        cth, sth = jnp.cos(th), jnp.sin(th)
+        t = qm - jnp.stack([cth * pm[0] - sth * pm[1], sth * pm[0] + cth * pm[1]])
+        T = jaxlie.SE2.from_rotation_and_translation(jaxlie.SO2.from_radians(th), t)
+        return T, ok
+    H = jnp.einsum("n,ni,nj->ij", w, pc, qc)
+    sv = jnp.linalg.svd(jax.lax.stop_gradient(H), compute_uv=False)
+    ok = sv[1] > eps * sv[0]
+    Hs = jnp.where(ok, H, jnp.eye(3, dtype=H.dtype) + jnp.diag(jnp.arange(3, dtype=H.dtype)))
+    U, _, Vt = jnp.linalg.svd(Hs)
+    V = Vt.T
+    dsign = jnp.sign(jnp.linalg.det(V @ U.T))
+    D = jnp.diag(jnp.stack([jnp.ones_like(dsign), jnp.ones_like(dsign), dsign]))
+    R = V @ D @ U.T
+    t = qm - R @ pm
+    T = jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.from_matrix(R), t)
+    return T, ok
+
+
+def _solve3(A, b):
+    """3x3 solve by the adjugate (faster than LAPACK for many tiny systems)."""
+    c0 = jnp.cross(A[1], A[2])
+    c1 = jnp.cross(A[2], A[0])
+    c2 = jnp.cross(A[0], A[1])
+    det = jnp.dot(A[0], c0)
+    ok = det != 0
+    inv = jnp.stack([c0, c1, c2], -1) / jnp.where(ok, det, 1.0)
+    return jnp.where(ok, inv @ b, jnp.nan)
+
+
+def _gn_step(p, q, n, w, dim, eps):
+    J = _jacobians(p, n)
+    r = jnp.sum(n * (p - q), -1)
+    H = jnp.einsum("n,ni,nj->ij", w, J, J)
+    g = jnp.einsum("n,ni,n->i", w, J, r)
+    k = H.shape[0]
+    scale = jnp.trace(H) / k
+    ok_scale = scale > 0
+    damp = jnp.where(ok_scale, scale, 1.0) * jnp.asarray(1e-12, H.dtype)
+    Hs = jnp.where(ok_scale, H, jnp.eye(k, dtype=H.dtype)) + damp * jnp.eye(k, dtype=H.dtype)
+    delta = -(_solve3(Hs, g) if k == 3 else jnp.linalg.solve(Hs, g))
+    ok = ok_scale & jnp.all(jnp.isfinite(delta))
+    delta = jnp.where(ok, delta, 0.0)
+    g_ = jaxlie.SE2 if dim == 2 else jaxlie.SE3
+    return g_.exp(delta), ok
+
+
+def _step_size(T: jaxlie.SE2 | jaxlie.SE3):
+    T = jax.lax.stop_gradient(T)
+    t = jnp.sqrt(jnp.sum(T.translation() ** 2))
+    if isinstance(T, jaxlie.SE2):
+        a = jnp.abs(T.rotation().as_radians())
+    else:
+        R = T.rotation().as_matrix()
+        c = jnp.clip((jnp.trace(R) - 1) / 2, -1.0, 1.0)
+        a = jnp.arccos(c)
+    return t, a
+
+
+def _default_params(config: ICPConfig, dtype) -> ICPParams:
+    return ICPParams(
+        jnp.asarray(config.max_correspondence_distance, dtype),
+        jnp.asarray(config.kernel_scale, dtype),
+    )
+
+
+def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig):
+    """Correspondences at T: transformed source points, targets, normals, weights, inliers, d2."""
+    p = transform_points(T, src.points)
+    idx, d2n = nearest(tgt.index, p, config.search, src.mask)
+    q = tgt.index.points[idx]
+    n = tgt.normals[idx]
+    maxd2 = params.max_correspondence_distance**2
+    inl = src.mask & (d2n <= maxd2) & tgt.normal_ok[idx]
+    if config.method == "p2plane":
+        e2 = jnp.sum(n * (p - q), -1) ** 2
+    else:
+        e2 = jnp.sum((p - q) ** 2, -1)
+    w = jnp.where(inl, robust_weight(config.kernel, e2, params.kernel_scale), 0.0)
+    return p, q, n, w, inl
+
+
+def icp(
+    source: Cloud,
+    target: Cloud | PreparedTarget,
+    init: jaxlie.SE2 | jaxlie.SE3 | None = None,
+    config: ICPConfig = ICPConfig(),
+    params: ICPParams | None = None,
+) -> ICPResult:
+    """Register ``source`` to ``target``: estimate ``T_target_source``.
+
+    Args:
+        source: padded source points (source frame).
+        target: padded target points (target frame), or a :class:`PreparedTarget`.
+        init: initial guess of ``T_target_source`` (identity when None).
+        config: static configuration.
+        params: array parameters (defaults from ``config``); dtype follows the points.
+
+    Returns:
+        :class:`ICPResult`.
+    """
+    source = Cloud(jnp.asarray(source.points), jnp.asarray(source.mask, bool))
+    pts = source.points
+    dim = pts.shape[-1]
+    dt = pts.dtype
+    if params is None:
+        params = _default_params(config, dt)
+    params = ICPParams(*(jnp.asarray(x, dt) for x in params))
+    if not isinstance(target, PreparedTarget):
+        target = prepare_target(Cloud(target.points.astype(dt), target.mask), config)
+    T0 = identity_like(dim, dt) if init is None else type(init)(jnp.asarray(init.parameters(), dt))
+    eps = jnp.maximum(jnp.asarray(config.degeneracy_eps, dt), 100 * jnp.finfo(dt).eps)
+    need = _dof(dim) if config.method == "p2plane" else 3
+
+    def update(T):
+        p, q, n, w, inl = _associate(source, target, T, params, config)
+        enough = jnp.sum(inl) >= need
+        if config.method == "p2p":
+            Ts, ok = _kabsch(p, q, w, eps)
+        else:
+            Ts, ok = _gn_step(p, q, n, w, dim, eps)
+        ok = ok & enough
+        Ts = type(Ts)(Ts.parameters().astype(dt))  # jaxlie may promote float32 under x64
+        ident = identity_like(dim, dt)
+        Ts = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), Ts, ident)
+        st, sr = _step_size(Ts)
+        small = (st < config.translation_eps) & (sr < config.rotation_eps)
+        Tn = normalize(Ts @ T)
+        return type(Tn)(Tn.parameters().astype(dt)), small & ok, ~ok
+
+    if config.fixed_iterations:
+
+        def body(carry, _):
+            T, it, conv, bad = carry
+            Tn, small, badn = update(T)
+            Tn = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, b, a), Tn, T)
+            it = jnp.where(conv | bad, it, it + 1)
+            return (Tn, it, conv | (small & ~bad), bad | badn), None
+
+        init_c = (T0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
+        (T, iters, conv, bad), _ = jax.lax.scan(body, init_c, None, length=config.max_iterations)
+    else:
+
+        def cond(c):
+            _, it, conv, bad = c
+            return (it < config.max_iterations) & ~conv & ~bad
+
+        def wbody(c):
+            T, it, _, _ = c
+            Tn, small, bad = update(T)
+            Tn = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, b, a), Tn, T)
+            return Tn, it + 1, small, bad
+
+        init_c = (T0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
+        T, iters, conv, bad = jax.lax.while_loop(cond, wbody, init_c)
+
+    p, q, n, w, inl = _associate(source, target, T, params, config)
+    info = _information(p, q, n, w, config.method)
+    ev = jnp.linalg.eigvalsh(jax.lax.stop_gradient(info))
+    rank_bad = ~(ev[0] > eps * ev[-1])
+    ninl = jnp.sum(inl)
+    nvalid = jnp.sum(source.mask)
+    d2 = jnp.where(inl, jnp.sum((p - q) ** 2, -1), 0.0)
+    rmse = _safe_norm(jnp.sum(d2) / jnp.maximum(ninl, 1).astype(dt))
+    fitness = ninl.astype(dt) / jnp.maximum(nvalid, 1).astype(dt)
+    degenerate = bad | rank_bad | (ninl < need)
+    return ICPResult(
+        transform=T,
+        fitness=fitness,
+        rmse=rmse,
+        iterations=iters,
+        converged=conv & ~degenerate,
+        information=info,
+        num_inliers=ninl.astype(jnp.int32),
+        degenerate=degenerate,
+    )
+
+
+def icp_batch(
+    sources: Cloud,
+    targets: Cloud | PreparedTarget,
+    inits: jaxlie.SE2 | jaxlie.SE3 | None = None,
+    config: ICPConfig = ICPConfig(),
+    params: ICPParams | None = None,
+    chunk: int | None = None,
+) -> ICPResult:
+    """:func:`icp` vmapped over a leading batch axis of every argument (config is shared).
+
+    ``params`` may be unbatched (shared) or batched (leading axis); ``inits`` None means identity.
+    ``chunk``: when set (it must divide the batch), pairs are processed ``chunk`` at a time under
+    ``lax.map``: each chunk's iteration loop stops when its own pairs have converged, which is
+    faster on the CPU than one loop that runs until the slowest pair of the whole batch is done
+    (on a GPU the full vmap, ``chunk=None``, is the right shape).
+    """
+    dim = sources.points.shape[-1]
+    B = sources.points.shape[0]
+    dt = sources.points.dtype
+    if inits is None:
+        g = jaxlie.SE2 if dim == 2 else jaxlie.SE3
+        inits = g(
+            jnp.broadcast_to(jnp.asarray(g.identity().parameters(), dt), (B, g.parameters_dim))
+        )
+    if params is None:
+        params = _default_params(config, dt)
+    p_axes = 0 if jnp.ndim(params.max_correspondence_distance) == 1 else None
+
+    def one(s, t, i, p):
+        return icp(s, t, i, config, p)
+
+    vm = jax.vmap(one, in_axes=(0, 0, 0, p_axes))
+    if chunk is None or chunk >= B:
+        return vm(sources, targets, inits, params)
+    if B % chunk:
+        raise ConfigError(f"chunk {chunk} must divide the batch size {B}")
+
+    def split(a):
+        return a.reshape((B // chunk, chunk) + a.shape[1:])
+
+    args = jax.tree_util.tree_map(split, (sources, targets, inits))
+    if p_axes == 0:
+        ps = jax.tree_util.tree_map(split, params)
+        out = jax.lax.map(lambda x: vm(*x[0], x[1]), (args, ps))
+    else:
+        out = jax.lax.map(lambda x: vm(*x, params), args)
+    return jax.tree_util.tree_map(lambda a: a.reshape((B,) + a.shape[2:]), out)

@@ -1,0 +1,368 @@
+"""Nearest-neighbour search on fixed-capacity padded point sets (2D or 3D), inside JAX.
+
+Three strategies, all returning, for each query point, the index of its nearest valid target point
+and whether one was found:
+
+- :class:`BruteForce`: exact, chunked all-pairs distances (small clouds: 2D scans of 180-1080 beams).
+- :class:`ScanWindow`: for 2D scans ordered by beam angle. A query is projected onto the target's
+  beam index by its bearing and only ``2 * half_width + 1`` neighbouring beams are compared:
+  O(N w) instead of O(N M).
+- :class:`VoxelHash`: a spatial hash of grid cells with a fixed per-cell capacity (large 3D clouds).
+  A query looks at the ``block**d`` cells around it. With ``block=3`` the nearest neighbour is exact
+  whenever it is closer than ``cell_size`` (and its cell did not overflow); with ``block=2`` whenever it
+  is closer than ``cell_size / 2``.
+
+The index structures are built once per target and reused across ICP iterations. Distances used
+to *choose* neighbours are computed under ``stop_gradient``; the chosen indices are integers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxslam._types import Array, Bool, Float, Int
+
+__all__ = [
+    "BruteForce",
+    "ScanWindow",
+    "VoxelHash",
+    "NeighborIndex",
+    "build_index",
+    "nearest",
+    "knn_candidates",
+    "cell_coords",
+    "hash_cells",
+]
+
+_BIG = 1.0e6  # coordinate of empty table slots (metres); its square is finite in float32
+
+
+@dataclass(frozen=True)
+class BruteForce:
+    """Exact all-pairs search, ``chunk`` query points at a time."""
+
+    chunk: int = 1024
+
+
+@dataclass(frozen=True)
+class ScanWindow:
+    """Band search between two 2D scans of the same sensor, ordered by beam angle.
+
+    Query i (source beam i, transformed into the target frame) is compared with target beams
+    ``i + s + o`` for ``|o| <= half_width``, where the per-pair beam shift ``s`` is a trimmed
+    mean, over the valid queries, of (projected beam index - i), the projected index being
+    ``(bearing - angle_min) / angle_increment``. The band is a set of static shifts of
+    contiguous arrays (no per-candidate gather): O(N w) and fast on the CPU.
+
+    Attributes:
+        angle_min: bearing of beam 0 (radians, sensor frame).
+        angle_increment: bearing step between beams (radians, > 0).
+        half_width: beams compared on each side of the shifted beam.
+        normal_radius: neighbours farther than this from a point are left out of its normal
+            (metres; keeps depth discontinuities apart).
+        band: True: the per-pair band above (fast). False: each query's window is centred on
+            its own projected beam (closer to the exact nearest neighbour for near points, but one
+            gather per candidate: several times slower on the CPU).
+    """
+
+    angle_min: float = -np.pi / 2
+    angle_increment: float = np.pi / 180
+    half_width: int = 8
+    normal_radius: float = 0.5
+    band: bool = True
+
+
+@dataclass(frozen=True)
+class VoxelHash:
+    """Spatial hash grid with fixed per-cell capacity.
+
+    Attributes:
+        cell_size: grid cell edge (metres).
+        capacity: points kept per hash bucket (later points of a full bucket are dropped; the
+            target order decides which are kept).
+        block: cells per axis searched around a query (2, or odd: 3, 5, ...). With an odd
+            block the nearest neighbour is exact within ``cell_size * (block // 2)``; with 2,
+            within ``cell_size / 2``.
+        load: hash-table buckets per target point (table size = next power of two of
+            ``load * M``).
+        chunk: query points processed at a time (memory bound).
+    """
+
+    cell_size: float = 0.5
+    capacity: int = 8
+    block: int = 3
+    load: float = 1.0
+    chunk: int = 4096
+
+
+SearchConfig = BruteForce | ScanWindow | VoxelHash
+
+
+class NeighborIndex(NamedTuple):
+    """Search structure of one target (a pytree; vmap over it for batches).
+
+    Attributes:
+        points: (M, d) target points.
+        mask: (M,) valid target points.
+        table_idx: (T*K,) int32 target indices, K slots per hash bucket, -1 where empty
+            (VoxelHash only, else shape (0,)).
+        table_pts: (d, T*K) the points of ``table_idx``, one row per coordinate (a far sentinel
+            where empty). This layout is several times faster to gather on the CPU.
+    """
+
+    points: Float[Array, "M d"]
+    mask: Bool[Array, " M"]
+    table_idx: Int[Array, " TK"]
+    table_pts: Float[Array, "d TK"]
+
+
+def cell_coords(points: Float[Array, "N d"], cell_size) -> Int[Array, "N d"]:
+    """Integer grid cells ``floor(p / cell_size)`` (int32)."""
+    return jnp.floor(points / cell_size).astype(jnp.int32)
+
+
+_PRIMES = (73856093, 19349663, 83492791)
+
+
+def hash_cells(cells: Int[Array, "... d"], table_size: int) -> Int[Array, ...]:
+    """Linear spatial hash ``(sum_k c_k P_k) mod table_size`` (uint32 wrap-around, power-of-2
+    table). Linear so that a neighbour cell's hash is the base hash plus a constant offset."""
+    c = cells.astype(jnp.uint32)
+    h = c[..., 0] * jnp.uint32(_PRIMES[0])
+    for k in range(1, cells.shape[-1]):
+        h = h + c[..., k] * jnp.uint32(_PRIMES[k])
+    return (h & jnp.uint32(table_size - 1)).astype(jnp.int32)
+
+
+def _table_size(m: int, load: float) -> int:
+    n = max(int(np.ceil(load * m)), 16)
+    return 1 << int(np.ceil(np.log2(n)))
+
+
+def build_index(
+    points: Float[Array, "M d"], mask: Bool[Array, " M"], search: SearchConfig
+) -> NeighborIndex:
+    """Build the search structure of a target (cheap for BruteForce/ScanWindow)."""
+    points = jax.lax.stop_gradient(points)
+    d = points.shape[-1]
+    if not isinstance(search, VoxelHash):
+        return NeighborIndex(
+            points,
+            mask,
+            jnp.zeros((0,), jnp.int32),
+            jnp.zeros((d, 0), points.dtype),
+        )
+    m = points.shape[0]
+    t = _table_size(m, search.load)
+    k = search.capacity
+    b = hash_cells(cell_coords(points, search.cell_size), t)
+    b = jnp.where(mask, b, t)
+    order = jnp.argsort(b, stable=True)
+    bs = b[order]
+    first = jnp.searchsorted(bs, bs, side="left")
+    rank = jnp.arange(m, dtype=jnp.int32) - first.astype(jnp.int32)
+    ok = (bs < t) & (rank < k)
+    slot = jnp.where(ok, bs * k + rank, t * k)
+    table_idx = jnp.full((t * k,), -1, jnp.int32).at[slot].set(order.astype(jnp.int32), mode="drop")
+    safe = jnp.clip(table_idx, 0, m - 1)
+    table_pts = jnp.where(table_idx >= 0, points[safe].T, jnp.asarray(_BIG, points.dtype))
+    return NeighborIndex(points, mask, table_idx, table_pts)
+
+
+def _block_offsets(d: int, block: int) -> np.ndarray:
+    r = np.arange(block) - (block // 2 if block % 2 == 1 else 0)
+    grids = np.meshgrid(*([r] * d), indexing="ij")
+    return np.stack([g.ravel() for g in grids], -1).astype(np.int32)
+
+
+def _voxel_slots(index: NeighborIndex, q: Float[Array, "C d"], search: VoxelHash):
+    """Hash buckets (C, B) of the block around each query and the flat slots (C, B*K)."""
+    d = q.shape[-1]
+    k = search.capacity
+    t = index.table_idx.shape[0] // k
+    shift = 0.5 if search.block == 2 else 0.0
+    base = jnp.floor(q / search.cell_size - shift).astype(jnp.int32)
+    hb = hash_cells(base, t).astype(jnp.uint32)
+    ho = hash_cells(jnp.asarray(_block_offsets(d, search.block)), 1 << 31).astype(jnp.uint32)
+    h = ((hb[:, None] + ho[None, :]) & jnp.uint32(t - 1)).astype(jnp.int32)  # (C, B)
+    c = q.shape[0]
+    j = (h[:, :, None] * k + jnp.arange(k, dtype=jnp.int32)).reshape(c, -1)
+    return h, j
+
+
+def _voxel_d2(index: NeighborIndex, q, j):
+    d2 = (index.table_pts[0][j] - q[:, 0, None]) ** 2
+    for a in range(1, q.shape[-1]):
+        d2 = d2 + (index.table_pts[a][j] - q[:, a, None]) ** 2
+    return d2
+
+
+def _voxel_candidates(index: NeighborIndex, q: Float[Array, "C d"], search: VoxelHash):
+    """Candidate target indices (C, B*K) and squared distances for queries q."""
+    _, j = _voxel_slots(index, q, search)
+    return index.table_idx[j], _voxel_d2(index, q, j)
+
+
+def _argmin_packed(d2: Float[Array, "C L"]) -> Int[Array, " C"]:
+    """argmin over the last axis via one integer min (the float bits of d2 >= 0 are ordered);
+    the lowest bits of the key hold the candidate slot. Much faster than argmin on XLA:CPU."""
+    L = d2.shape[-1]
+    bits = max(1, int(np.ceil(np.log2(L))))
+    it = jnp.int64 if d2.dtype == jnp.float64 else jnp.int32
+    key = jax.lax.bitcast_convert_type(d2, it)
+    key = ((key >> bits) << bits) | jnp.arange(L, dtype=it)
+    return (jnp.min(key, -1) & ((1 << bits) - 1)).astype(jnp.int32)
+
+
+def _chunked(fn, q: Array, chunk: int):
+    """Apply fn to chunks of q along axis 0 (pads to a multiple of chunk)."""
+    n = q.shape[0]
+    if n <= chunk:
+        return fn(q)
+    nc = -(-n // chunk)
+    pad = nc * chunk - n
+    qp = jnp.concatenate([q, jnp.zeros((pad,) + q.shape[1:], q.dtype)], 0)
+    out = jax.lax.map(fn, qp.reshape((nc, chunk) + q.shape[1:]))
+    return jax.tree_util.tree_map(lambda a: a.reshape((nc * chunk,) + a.shape[2:])[:n], out)
+
+
+def _window_ids(q: Float[Array, "C 2"], m: int, search: ScanWindow) -> Int[Array, "C W"]:
+    x, y = q[:, 0], q[:, 1]
+    r2 = x * x + y * y
+    ok = r2 > 0
+    bearing = jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0))
+    centre = jnp.round((bearing - search.angle_min) / search.angle_increment).astype(jnp.int32)
+    offs = jnp.arange(-search.half_width, search.half_width + 1, dtype=jnp.int32)
+    return centre[:, None] + offs[None, :]
+
+
+def knn_candidates(
+    index: NeighborIndex, q: Float[Array, "C d"], search: SearchConfig
+) -> tuple[Int[Array, "C L"], Float[Array, "C L"]]:
+    """All candidates of queries q: target indices (C, L) and squared distances (inf if invalid)."""
+    q = jax.lax.stop_gradient(q)
+    m = index.points.shape[0]
+    inf = jnp.asarray(jnp.inf, q.dtype)
+    if isinstance(search, VoxelHash):
+        idx, d2 = _voxel_candidates(index, q, search)
+        valid = idx >= 0
+    elif isinstance(search, ScanWindow):
+        ids = _window_ids(q, m, search)
+        inside = (ids >= 0) & (ids < m)
+        idx = jnp.clip(ids, 0, m - 1)
+        valid = inside & index.mask[idx]
+        d2 = jnp.sum((index.points[idx] - q[:, None, :]) ** 2, -1)
+    else:
+        idx = jnp.broadcast_to(jnp.arange(m, dtype=jnp.int32), (q.shape[0], m))
+        valid = jnp.broadcast_to(index.mask, (q.shape[0], m))
+        d2 = jnp.sum((index.points[None, :, :] - q[:, None, :]) ** 2, -1)
+    return jnp.where(valid, idx, 0), jnp.where(valid, d2, inf)
+
+
+def _chunk_of(search: SearchConfig, m: int) -> int:
+    if isinstance(search, ScanWindow):
+        return 1 << 30
+    if isinstance(search, BruteForce):
+        return max(1, min(search.chunk, (1 << 21) // max(m, 1)))
+    return search.chunk
+
+
+def _band_nearest(index: NeighborIndex, q, qmask, search: ScanWindow):
+    n = q.shape[0]
+    m = index.points.shape[0]
+    w = search.half_width
+    x, y = q[:, 0], q[:, 1]
+    ok = qmask & ((x * x + y * y) > 0)
+    bearing = jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0))
+    off = (bearing - search.angle_min) / search.angle_increment - jnp.arange(n, dtype=q.dtype)
+    # robust centre of the offsets without a sort (slow on XLA:CPU): mean, then twice the mean
+    # of the offsets within half_width of it
+    wok = ok.astype(q.dtype)
+    shift = jnp.sum(wok * off) / jnp.maximum(jnp.sum(wok), 1.0)
+    for _ in range(2):
+        near = wok * (jnp.abs(off - shift) <= max(w, 1))
+        shift = jnp.where(
+            jnp.sum(near) > 0, jnp.sum(near * off) / jnp.maximum(jnp.sum(near), 1.0), shift
+        )
+    s = jnp.clip(jnp.round(shift), -n, n).astype(jnp.int32)
+    pad = n + w
+    big = jnp.asarray(_BIG, q.dtype)
+    tx = jnp.where(index.mask, index.points[:, 0], big)
+    ty = jnp.where(index.mask, index.points[:, 1], big)
+    tail = max(0, n + 2 * w + pad - m - pad)
+    tx = jnp.concatenate(
+        [jnp.full((pad,), big, q.dtype), tx, jnp.full((pad + tail,), big, q.dtype)]
+    )
+    ty = jnp.concatenate(
+        [jnp.full((pad,), big, q.dtype), ty, jnp.full((pad + tail,), big, q.dtype)]
+    )
+    start = pad + s - w
+    bx = jax.lax.dynamic_slice(tx, (start,), (n + 2 * w,))
+    by = jax.lax.dynamic_slice(ty, (start,), (n + 2 * w,))
+    d2 = jnp.stack(
+        [(bx[k : k + n] - x) ** 2 + (by[k : k + n] - y) ** 2 for k in range(2 * w + 1)], -1
+    )
+    k = _argmin_packed(d2)
+    j = jnp.arange(n, dtype=jnp.int32) + s - w + k
+    dmin = jnp.take_along_axis(d2, k[:, None], -1)[:, 0]
+    found = (j >= 0) & (j < m) & (dmin < big)
+    j = jnp.clip(j, 0, m - 1)
+    return j, jnp.where(found, dmin, jnp.inf)
+
+
+def nearest(
+    index: NeighborIndex,
+    queries: Float[Array, "N d"],
+    search: SearchConfig,
+    query_mask: Bool[Array, " N"] | None = None,
+) -> tuple[Int[Array, " N"], Float[Array, " N"]]:
+    """Nearest valid target point of each query (``query_mask`` is used by ScanWindow only).
+
+    Returns:
+        idx: (N,) int32 target index (0 where none was found).
+        d2: (N,) squared distance to it (m^2; +inf where none was found). Not differentiable.
+    """
+
+    if isinstance(search, ScanWindow) and search.band:
+        qm = jnp.ones(queries.shape[:1], bool) if query_mask is None else query_mask
+        return _band_nearest(index, jax.lax.stop_gradient(queries), qm, search)
+
+    def one(qc):
+        if isinstance(search, VoxelHash):
+            h, jj = _voxel_slots(index, qc, search)
+            d2 = _voxel_d2(index, qc, jj)
+            slot = _argmin_packed(d2)
+            k = search.capacity
+            hbest = jnp.take_along_axis(h, (slot // k)[:, None], -1)[:, 0]
+            best = index.table_idx[hbest * k + slot % k]
+            ok = best >= 0
+            best = jnp.where(ok, best, 0)
+        else:
+            idx, d2 = knn_candidates(index, qc, search)
+            j = _argmin_packed(d2)
+            best = jnp.take_along_axis(idx, j[:, None], -1)[:, 0].astype(jnp.int32)
+            ok = jnp.isfinite(jnp.take_along_axis(d2, j[:, None], -1)[:, 0])
+        dbest = jnp.sum((index.points[best] - qc) ** 2, -1)
+        return best, jnp.where(ok, dbest, jnp.inf)
+
+    return _chunked(one, jax.lax.stop_gradient(queries), _chunk_of(search, index.points.shape[0]))
+
+
+def k_nearest(
+    index: NeighborIndex, queries: Float[Array, "N d"], k: int, search: SearchConfig
+) -> tuple[Int[Array, "N k"], Bool[Array, "N k"]]:
+    """The ``k`` nearest valid target points of each query (indices and validity)."""
+
+    def one(qc):
+        idx, d2 = knn_candidates(index, qc, search)
+        kk = min(k, d2.shape[-1])
+        neg, j = jax.lax.top_k(-d2, kk)
+        out = jnp.take_along_axis(idx, j, -1).astype(jnp.int32)
+        return out, jnp.isfinite(neg)
+
+    return _chunked(one, jax.lax.stop_gradient(queries), _chunk_of(search, index.points.shape[0]))

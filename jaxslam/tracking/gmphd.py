@@ -1,0 +1,432 @@
+"""Point-target Gaussian-mixture PHD filter (Vo & Ma 2006), jitted with static shapes.
+
+Linear-Gaussian models: ``x_k = F x_{k-1} + v``, ``v ~ N(0, Q)``; ``z = H x + e``, ``e ~ N(0, R)``;
+clutter Poisson with rate ``clutter_rate`` (per scan) uniform over a region of area
+``clutter_area`` (m^2), i.e. intensity ``kappa = clutter_rate / clutter_area``.
+
+``step(state, Z, Zmask, params, config) -> (state, info)``; ``run`` is ``lax.scan`` over scans.
+Configuration (capacities, thresholds) is a frozen dataclass used as a static argument; the model
+(matrices, probabilities, rates, birth and spawn components) is a ``PHDParams`` pytree of arrays,
+so the log-likelihood of a run can be differentiated with respect to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxslam._types import Array, Bool, Float, Int
+from jaxslam.errors import ConfigError
+from jaxslam.filters import symmetrize
+from jaxslam.tracking.mixture import GaussianMixture, empty_mixture, extract_states, merge_cap
+
+__all__ = [
+    "PHDParams",
+    "PHDConfig",
+    "PHDInfo",
+    "cv_model",
+    "vo_ma_params",
+    "init",
+    "predict",
+    "update",
+    "step",
+    "run",
+]
+
+NEG = -1e30  # finite "log 0": keeps gradients of logsumexp finite
+
+
+class PHDParams(NamedTuple):
+    """Model of a (point or extended) GM-PHD filter; every leaf is an array (tunable by gradient).
+
+    Attributes:
+        F: (n, n) transition matrix. Q: (n, n) process noise covariance.
+        H: (d, n) measurement matrix. R: (d, d) measurement noise covariance (m^2).
+        p_survival: survival probability pS. p_detect: detection probability pD.
+        clutter_rate: expected clutter returns per scan (lambda). clutter_area: area (m^2) of the
+            region the clutter is uniform over.
+        birth_weights (B,), birth_means (B, n), birth_covs (B, n, n): birth intensity.
+        spawn_weights (S,), spawn_F (S, n, n), spawn_offsets (S, n), spawn_Q (S, n, n): spawn
+            intensity beta(x|zeta) = sum_s w_s N(x; F_s zeta + d_s, Q_s).
+        meas_rate: gamma, expected measurements per detected extended target (extended filter
+            only; ignored by the point filter).
+        occlusion: in [0, 1], how much the occlusion model lowers pD (extended filter with
+            ``variable_pd``): pD_j = pD + occlusion * (pD_occluded_j - pD); 0 gives a constant pD.
+    """
+
+    F: Float[Array, "n n"]
+    Q: Float[Array, "n n"]
+    H: Float[Array, "d n"]
+    R: Float[Array, "d d"]
+    p_survival: Float[Array, ""]
+    p_detect: Float[Array, ""]
+    clutter_rate: Float[Array, ""]
+    clutter_area: Float[Array, ""]
+    birth_weights: Float[Array, " B"]
+    birth_means: Float[Array, "B n"]
+    birth_covs: Float[Array, "B n n"]
+    spawn_weights: Float[Array, " S"]
+    spawn_F: Float[Array, "S n n"]
+    spawn_offsets: Float[Array, "S n"]
+    spawn_Q: Float[Array, "S n n"]
+    meas_rate: Float[Array, ""]
+    occlusion: Float[Array, ""]
+
+
+@dataclass(frozen=True)
+class PHDConfig:
+    """Static configuration of the point GM-PHD filter.
+
+    Attributes:
+        max_components: J_max, mixture capacity after merging (100 in the paper).
+        prune_threshold: T, weights below it are dropped (1e-5).
+        merge_threshold: U, squared Mahalanobis merging distance (4).
+        merge_capacity: how many pruned survivors enter merging (heaviest first); survivors
+            beyond it are counted in ``info.prune_overflow``.
+        extract_threshold: weight above which a component is reported as a target (0.5).
+        max_estimates: capacity of the extracted-state array.
+        use_spawn: include the spawn intensity in the prediction.
+        max_merged_weight: clip each merged weight at this value; inf (default) is the paper,
+            1.0 is Stone Soup's reducer (a heuristic against over-counting).
+    """
+
+    max_components: int = 100
+    prune_threshold: float = 1e-5
+    merge_threshold: float = 4.0
+    merge_capacity: int = 128
+    extract_threshold: float = 0.5
+    max_estimates: int = 16
+    use_spawn: bool = True
+    max_merged_weight: float = float("inf")
+
+    def __post_init__(self):
+        for name in ("max_components", "merge_capacity", "max_estimates"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ConfigError(f"PHDConfig.{name} must be a positive int, got {v!r}")
+        if not (0.0 <= self.prune_threshold < 1.0):
+            raise ConfigError(f"prune_threshold must be in [0, 1), got {self.prune_threshold}")
+        if self.merge_threshold < 0:
+            raise ConfigError(f"merge_threshold must be >= 0, got {self.merge_threshold}")
+        if self.extract_threshold <= 0:
+            raise ConfigError(f"extract_threshold must be > 0, got {self.extract_threshold}")
+
+
+class PHDInfo(NamedTuple):
+    """Per-scan diagnostics.
+
+    Attributes:
+        estimates: (E, n) extracted states; estimate_mask: (E,) which are real.
+        n_estimates: number of extracted states (may exceed E, see estimate_overflow).
+        cardinality: sum of posterior weights (expected number of targets).
+        loglik: log p(Z_k | Z_{1:k-1}) under the Poisson (PHD) approximation.
+        n_components: slots in use after merging and capping.
+        prune_overflow: pruned survivors that did not enter merging (merge_capacity too small).
+        cap_dropped: merged components dropped by the J_max cap (as the paper does).
+        estimate_overflow: estimates that did not fit in max_estimates.
+        partition_overflow, split_overflow: (extended filter) partitions/cells over capacity.
+        n_partitions: (extended filter) partitions used this scan.
+    """
+
+    estimates: Float[Array, "E n"]
+    estimate_mask: Bool[Array, " E"]
+    n_estimates: Int[Array, ""]
+    cardinality: Float[Array, ""]
+    loglik: Float[Array, ""]
+    n_components: Int[Array, ""]
+    prune_overflow: Int[Array, ""]
+    cap_dropped: Int[Array, ""]
+    estimate_overflow: Int[Array, ""]
+    partition_overflow: Int[Array, ""]
+    split_overflow: Int[Array, ""]
+    n_partitions: Int[Array, ""]
+
+
+def cv_model(dt: float, sigma_v: float, sigma_z: float, dtype=jnp.float32):
+    """Nearly-constant-velocity model on ``[px, py, vx, vy]`` with position measurements.
+
+    Args:
+        dt: scan period (s). sigma_v: acceleration noise std (m/s^2). sigma_z: measurement noise
+            std (m).
+
+    Returns:
+        (F, Q, H, R) as in Vo & Ma (2006), Section V.
+    """
+    I2 = jnp.eye(2, dtype=dtype)
+    Z2 = jnp.zeros((2, 2), dtype)
+    F = jnp.block([[I2, dt * I2], [Z2, I2]])
+    G = jnp.concatenate([dt**2 / 2 * I2, dt * I2], axis=0)
+    Q = sigma_v**2 * (G @ G.T)
+    H = jnp.concatenate([I2, Z2], axis=1)
+    R = sigma_z**2 * I2
+    return F, Q, H, R
+
+
+def vo_ma_params(
+    *,
+    clutter_rate: float = 50.0,
+    p_detect: float = 0.98,
+    meas_rate: float = 1.0,
+    sigma_z: float = 10.0,
+    dtype=jnp.float32,
+) -> PHDParams:
+    """The Vo & Ma (2006) Section V example: region [-1000, 1000]^2 m, T = 1 s.
+
+    sigma_v = 5 m/s^2, sigma_z = 10 m, pS = 0.99, pD = 0.98, 50 clutter returns per scan; births
+    0.1 N(.; [250, 250, 0, 0], P_g) + 0.1 N(.; [-250, -250, 0, 0], P_g), P_g = diag(100, 100, 25,
+    25); spawn 0.05 N(.; zeta, diag(100, 100, 400, 400)).
+    """
+    F, Q, H, R = cv_model(1.0, 5.0, sigma_z, dtype)
+    Pg = jnp.diag(jnp.asarray([100.0, 100.0, 25.0, 25.0], dtype))
+    f = partial(jnp.asarray, dtype=dtype)
+    return PHDParams(
+        F=F,
+        Q=Q,
+        H=H,
+        R=R,
+        p_survival=f(0.99),
+        p_detect=f(p_detect),
+        clutter_rate=f(clutter_rate),
+        clutter_area=f(2000.0 * 2000.0),
+        birth_weights=f([0.1, 0.1]),
+        birth_means=f([[250.0, 250.0, 0.0, 0.0], [-250.0, -250.0, 0.0, 0.0]]),
+        birth_covs=jnp.stack([Pg, Pg]),
+        spawn_weights=f([0.05]),
+        spawn_F=F[None],
+        spawn_offsets=jnp.zeros((1, 4), dtype),
+        spawn_Q=jnp.diag(f([100.0, 100.0, 400.0, 400.0]))[None],
+        meas_rate=f(meas_rate),
+        occlusion=f(1.0),
+    )
+
+
+def init(params: PHDParams, config: PHDConfig) -> GaussianMixture:
+    """An empty posterior (no targets) with ``config.max_components`` slots."""
+    n = params.F.shape[0]
+    return empty_mixture(config.max_components, n, params.F.dtype)
+
+
+def predict(mix: GaussianMixture, params: PHDParams, use_spawn: bool = True) -> GaussianMixture:
+    """Prediction: surviving + spawned + birth components (Vo & Ma Table I, steps 1-2).
+
+    Returns a mixture of ``J + B (+ S J)`` slots (survivors first, then births, then spawns).
+    """
+    F, Q = params.F, params.Q
+    w = jnp.where(mix.mask, params.p_survival * mix.weights, 0.0)
+    m = mix.means @ F.T
+    P = symmetrize(F @ mix.covs @ F.T + Q)
+    parts = [
+        GaussianMixture(w, m, P, mix.mask),
+        GaussianMixture(
+            params.birth_weights,
+            params.birth_means,
+            params.birth_covs,
+            jnp.ones(params.birth_weights.shape, bool),
+        ),
+    ]
+    if use_spawn and params.spawn_weights.shape[0] > 0:
+        S = params.spawn_weights.shape[0]
+        J = mix.weights.shape[0]
+        sw = params.spawn_weights[:, None] * jnp.where(mix.mask, mix.weights, 0.0)[None, :]
+        sm = jnp.einsum("sij,kj->ski", params.spawn_F, mix.means) + params.spawn_offsets[:, None]
+        sP = symmetrize(
+            jnp.einsum("sij,kjl,sml->skim", params.spawn_F, mix.covs, params.spawn_F)
+            + params.spawn_Q[:, None]
+        )
+        n = m.shape[-1]
+        parts.append(
+            GaussianMixture(
+                sw.reshape(S * J),
+                sm.reshape(S * J, n),
+                sP.reshape(S * J, n, n),
+                jnp.broadcast_to(mix.mask[None], (S, J)).reshape(S * J),
+            )
+        )
+    return GaussianMixture(*(jnp.concatenate(x) for x in zip(*parts, strict=True)))
+
+
+def inv_logdet(S: Float[Array, "... d d"]) -> tuple[Float[Array, "... d d"], Float[Array, ...]]:
+    """Inverse and log-determinant of SPD matrices; closed form for 2x2 (measured faster on the
+    CPU than batched LAPACK calls for the thousands of 2x2 innovation covariances per scan)."""
+    if S.shape[-1] == 2:
+        a, b, c, d = S[..., 0, 0], S[..., 0, 1], S[..., 1, 0], S[..., 1, 1]
+        det = a * d - b * c
+        inv = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-c, a], -1)], -2) / det[..., None, None]
+        return inv, jnp.log(det)
+    return jnp.linalg.inv(S), jnp.linalg.slogdet(S)[1]
+
+
+def gaussian_logpdf_inv(
+    v: Float[Array, "... d"], Sinv: Float[Array, "... d d"], logdet: Float[Array, ...]
+) -> Float[Array, ...]:
+    """log N(v; 0, S) from a precomputed S^-1 and log|S| (broadcasting over leading axes)."""
+    d = v.shape[-1]
+    quad = jnp.einsum("...i,...ij,...j->...", v, Sinv, v)
+    return -0.5 * (quad + logdet + d * jnp.log(2.0 * jnp.pi).astype(v.dtype))
+
+
+def _kalman_cell(m, P, zbar, ncount, H, R):
+    """Kalman update of one component with the mean of ``ncount`` measurements (noise R / n)."""
+    Rn = R / jnp.maximum(ncount, 1.0)
+    PHt = P @ H.T
+    Sinv, _ = inv_logdet(symmetrize(H @ PHt + Rn))
+    K = PHt @ Sinv
+    v = zbar - H @ m
+    I_KH = jnp.eye(P.shape[-1], dtype=P.dtype) - K @ H
+    P_new = symmetrize(I_KH @ P @ I_KH.T + K @ Rn @ K.T)
+    return m + K @ v, P_new
+
+
+def finalize(
+    pred: GaussianMixture,
+    logw: Float[Array, "C1 J"],
+    cell_zbar: Float[Array, "C d"],
+    cell_n: Float[Array, " C"],
+    params: PHDParams,
+    config: PHDConfig,
+) -> tuple[GaussianMixture, Int[Array, ""], Int[Array, ""]]:
+    """Shared tail of the point and extended updates: prune, compact, Kalman-update, merge, cap.
+
+    Args:
+        pred: predicted mixture (J slots).
+        logw: (1 + C, J) log posterior weights; row 0 the missed-detection terms, row c + 1 the
+            terms of measurement cell c (a single measurement for the point filter).
+        cell_zbar: (C, d) mean measurement of each cell; cell_n: (C,) its number of measurements.
+
+    Returns:
+        (posterior mixture, pruned survivors left out of merging, merged components capped).
+    """
+    C1, J = logw.shape
+    w = jnp.exp(logw).reshape(-1)
+    keep = (w > config.prune_threshold) & jnp.broadcast_to(pred.mask[None], (C1, J)).reshape(-1)
+    Kc = min(config.merge_capacity, C1 * J)
+    # compaction in index order (O(N); top_k over ~10^4 candidates is slow on the CPU). The merge
+    # picks components by weight, so the order does not change the result.
+    csum = jax.lax.associative_scan(jnp.add, keep.astype(jnp.int32))
+    idx = jnp.searchsorted(csum, jnp.arange(1, Kc + 1, dtype=jnp.int32), side="left")
+    kmask = jnp.arange(Kc) < csum[-1]
+    idx = jnp.where(kmask, idx, 0)
+    prune_overflow = jnp.maximum(csum[-1] - Kc, 0)
+    row, comp = idx // J, idx % J
+    m0, P0 = pred.means[comp], pred.covs[comp]
+    c = jnp.maximum(row - 1, 0)
+    zbar = cell_zbar[c] if cell_zbar.shape[0] > 0 else jnp.zeros((Kc, params.H.shape[0]), w.dtype)
+    nc = cell_n[c] if cell_n.shape[0] > 0 else jnp.ones((Kc,), w.dtype)
+    m1, P1 = jax.vmap(_kalman_cell, in_axes=(0, 0, 0, 0, None, None))(
+        m0, P0, zbar, nc, params.H, params.R
+    )
+    det = (row > 0)[:, None]
+    means = jnp.where(det, m1, m0)
+    covs = jnp.where(det[:, :, None], P1, P0)
+    mix, capped = merge_cap(
+        w[idx],
+        means,
+        covs,
+        kmask,
+        config.merge_threshold,
+        config.max_components,
+        config.max_merged_weight,
+    )
+    return mix, prune_overflow, capped
+
+
+def _log_kappa(params: PHDParams):
+    return jnp.log(params.clutter_rate) - jnp.log(params.clutter_area)
+
+
+def update(
+    pred: GaussianMixture,
+    Z: Float[Array, "M d"],
+    Zmask: Bool[Array, " M"],
+    params: PHDParams,
+    config: PHDConfig,
+    p_detect: Float[Array, " J"] | None = None,
+) -> tuple[GaussianMixture, Float[Array, ""], Int[Array, ""], Int[Array, ""]]:
+    """Point-target PHD update (Vo & Ma Table I, steps 3-4) followed by prune/merge/cap.
+
+    Args:
+        pred: predicted mixture. Z: (M, d) measurements (m), Zmask: (M,) which are real.
+        p_detect: optional per-component detection probability (J,); defaults to params.p_detect.
+
+    Returns:
+        (posterior, loglik, prune_overflow, cap_dropped). ``loglik`` is
+        ``-lambda - sum_j pD_j w_j + sum_z log(kappa + sum_j pD_j w_j q_j(z))``.
+    """
+    dtype = pred.weights.dtype
+    J = pred.weights.shape[0]
+    pd = jnp.broadcast_to(params.p_detect if p_detect is None else p_detect, (J,)).astype(dtype)
+    H, R = params.H, params.R
+    eta = pred.means @ H.T
+    S = symmetrize(H @ pred.covs @ H.T + R)
+    # log q_j(z): (M, J)
+    Sinv, logdet = inv_logdet(S)
+    logq = gaussian_logpdf_inv(Z[:, None, :] - eta[None], Sinv[None], logdet[None])
+    wj = jnp.where(pred.mask, pred.weights, 0.0)
+    logwj = jnp.log(jnp.where(pred.mask & (wj > 0), wj, 1.0))
+    logwj = jnp.where(pred.mask & (wj > 0), logwj, NEG)
+    a = jnp.log(pd)[None, :] + logwj[None, :] + logq
+    a = jnp.where(Zmask[:, None], a, NEG)
+    log_kappa = _log_kappa(params)
+    log_den = jnp.logaddexp(log_kappa, jax.nn.logsumexp(a, axis=1))
+    log_det = jnp.where(Zmask[:, None], a - log_den[:, None], NEG)
+    log_miss = logwj + jnp.log1p(-pd)
+    logw = jnp.concatenate([log_miss[None, :], log_det], axis=0)
+    loglik = -params.clutter_rate - jnp.sum(pd * wj) + jnp.sum(jnp.where(Zmask, log_den, 0.0))
+    mix, po, cd = finalize(pred, logw, Z, jnp.ones(Z.shape[0], dtype), params, config)
+    return mix, loglik, po, cd
+
+
+def _info(mix, loglik, po, cd, config, n_part=None, part_over=None, split_over=None):
+    est = extract_states(mix, config.max_estimates, config.extract_threshold)
+    zero = jnp.asarray(0, jnp.int32)
+    return PHDInfo(
+        estimates=est.states,
+        estimate_mask=est.mask,
+        n_estimates=est.count,
+        cardinality=jnp.sum(jnp.where(mix.mask, mix.weights, 0.0)),
+        loglik=loglik,
+        n_components=jnp.sum(mix.mask).astype(jnp.int32),
+        prune_overflow=po.astype(jnp.int32),
+        cap_dropped=cd.astype(jnp.int32),
+        estimate_overflow=est.overflow,
+        partition_overflow=zero if part_over is None else part_over.astype(jnp.int32),
+        split_overflow=zero if split_over is None else split_over.astype(jnp.int32),
+        n_partitions=zero if n_part is None else n_part.astype(jnp.int32),
+    )
+
+
+def step(
+    state: GaussianMixture,
+    Z: Float[Array, "M d"],
+    Zmask: Bool[Array, " M"],
+    params: PHDParams,
+    config: PHDConfig,
+) -> tuple[GaussianMixture, PHDInfo]:
+    """One scan: predict, update with (Z, Zmask), prune, merge, cap, extract."""
+    pred = predict(state, params, config.use_spawn)
+    mix, loglik, po, cd = update(pred, Z, Zmask, params, config)
+    return mix, _info(mix, loglik, po, cd, config)
+
+
+@partial(jax.jit, static_argnames=("config",))
+def run(
+    params: PHDParams,
+    Z: Float[Array, "T M d"],
+    Zmask: Bool[Array, "T M"],
+    config: PHDConfig = PHDConfig(),
+) -> tuple[GaussianMixture, PHDInfo]:
+    """Filter a whole sequence (``lax.scan`` over scans) from an empty prior.
+
+    Returns:
+        (final posterior, PHDInfo stacked over the T scans).
+    """
+    state = init(params, config)
+
+    def body(s, zs):
+        return step(s, zs[0], zs[1], params, config)
+
+    return jax.lax.scan(body, state, (Z, Zmask))

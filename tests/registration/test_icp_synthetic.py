@@ -1,0 +1,283 @@
+"""ICP kernels on synthetic clouds with a known transform (float64 unless stated).
+
+References: the transform that generated the source; scipy's KD-tree for fitness/RMSE; jax.hessian
+of the cost for the information matrix; central finite differences for gradients; the unbatched
+call for the batched one; NumPy formulas for the robust weights.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import jaxlie
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from jaxslam.errors import ConfigError
+from jaxslam.registration import (
+    BruteForce,
+    Cloud,
+    ICPConfig,
+    ScanWindow,
+    icp,
+    icp_batch,
+    robust_weight,
+    scan_config,
+)
+
+N3 = 240
+N2 = 180
+ANG = -np.pi / 2 + np.pi / N2 * np.arange(N2)
+
+
+def _planes(n=N3, seed=0):
+    rng = np.random.default_rng(seed)
+    p = rng.uniform(-4, 4, (n, 3))
+    k = n // 3
+    p[:k, 2] = -1.5  # floor
+    p[k : 2 * k, 0] = 3.0  # wall
+    p[2 * k :, 1] = -2.5  # wall
+    return p
+
+
+def _scan(n=N2):
+    r = 5 + np.sin(3 * ANG) + 0.5 * np.cos(5 * ANG)
+    return np.stack([r * np.cos(ANG), r * np.sin(ANG)], -1)
+
+
+T3 = jaxlie.SE3.exp(jnp.array([0.12, -0.05, 0.03, 0.02, -0.01, 0.04]))
+T2 = jaxlie.SE2.from_xy_theta(0.15, -0.05, 0.04)
+
+
+def _cfg(method, **kw):
+    kw.setdefault("max_iterations", 60)
+    kw.setdefault("translation_eps", 1e-10)
+    kw.setdefault("rotation_eps", 1e-10)
+    return ICPConfig(method=method, search=BruteForce(), normal_search=BruteForce(), **kw)
+
+
+@pytest.fixture(scope="module")
+def icp3():
+    """One jitted ICP per method for N3-point clouds with masks as arguments."""
+    fns = {}
+    for m in ("p2p", "p2plane"):
+        cfg = _cfg(m, max_correspondence_distance=2.0)
+        fns[m] = jax.jit(lambda s, sm, t, tm, cfg=cfg: icp(Cloud(s, sm), Cloud(t, tm), None, cfg))
+    return fns
+
+
+def _pose_err(T_est, T_true):
+    d = (T_true.inverse() @ T_est).log()
+    return float(jnp.max(jnp.abs(d)))
+
+
+@pytest.mark.parametrize("method", ["p2p", "p2plane"])
+def test_3d_recovers_known_transform(icp3, method):
+    tgt = _planes()
+    src = np.asarray(T3.inverse().apply(jnp.asarray(tgt)))
+    ones = np.ones(N3, bool)
+    r = icp3[method](src, ones, tgt, ones)
+    assert bool(r.converged) and not bool(r.degenerate)
+    assert _pose_err(r.transform, T3) < 1e-8
+    assert float(r.fitness) == 1.0 and float(r.rmse) < 1e-8
+    # a second call with new values of the same shape does not recompile
+    icp3[method](src + 1e-3, ones, tgt, ones)
+    assert icp3[method]._cache_size() == 1
+
+
+def test_fitness_rmse_and_information(icp3):
+    rng = np.random.default_rng(1)
+    tgt = _planes()
+    src = np.asarray(T3.inverse().apply(jnp.asarray(tgt))) + rng.normal(0, 0.01, (N3, 3))
+    ones = np.ones(N3, bool)
+    r = icp3["p2p"](src, ones, tgt, ones)
+    M = np.asarray(r.transform.as_matrix())
+    moved = src @ M[:3, :3].T + M[:3, 3]
+    d, _ = cKDTree(tgt).query(moved)
+    inl = d <= 2.0
+    assert float(r.fitness) == pytest.approx(inl.mean())
+    assert float(r.rmse) == pytest.approx(np.sqrt(np.mean(d[inl] ** 2)), rel=1e-9)
+    # information = Hessian of 0.5 sum |exp(delta) T p - q|^2 at delta = 0 when residuals vanish
+    exact = np.asarray(T3.inverse().apply(jnp.asarray(tgt)))
+    r0 = icp3["p2p"](exact, ones, tgt, ones)
+    pts = r0.transform.apply(jnp.asarray(exact))
+
+    def cost(delta):
+        return 0.5 * jnp.sum((jaxlie.SE3.exp(delta).apply(pts) - jnp.asarray(tgt)) ** 2)
+
+    H = jax.hessian(cost)(jnp.zeros(6))
+    np.testing.assert_allclose(np.asarray(r0.information), np.asarray(H), rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("case", ["two_points", "collinear", "empty_target"], ids=lambda c: c)
+@pytest.mark.parametrize("method", ["p2p", "p2plane"])
+def test_degenerate_input_is_flagged_and_finite(icp3, method, case):
+    tgt = _planes()
+    src = np.asarray(T3.inverse().apply(jnp.asarray(tgt)))
+    sm = np.ones(N3, bool)
+    tm = np.ones(N3, bool)
+    if case == "two_points":
+        sm[2:] = False
+    elif case == "collinear":
+        t = np.linspace(-3, 3, N3)
+        line = np.stack([t, 0.5 * t + 1, -0.2 * t], -1)
+        tgt, src = line, np.asarray(T3.inverse().apply(jnp.asarray(line)))
+    else:
+        tm[:] = False
+    r = icp3[method](src, sm, tgt, tm)
+    assert not bool(r.converged)
+    assert bool(r.degenerate)
+    assert np.all(np.isfinite(np.asarray(r.transform.parameters())))
+    assert np.all(np.isfinite(np.asarray(r.information)))
+
+
+def test_float32_follows_input():
+    tgt = _planes().astype(np.float32)
+    src = np.asarray(T3.inverse().apply(jnp.asarray(tgt, jnp.float32)), np.float32)
+    ones = np.ones(N3, bool)
+    cfg = _cfg("p2plane", translation_eps=1e-6, rotation_eps=1e-6, max_iterations=20)
+    r = jax.jit(lambda s, t: icp(Cloud(s, ones), Cloud(t, ones), None, cfg))(src, tgt)
+    assert r.transform.parameters().dtype == jnp.float32
+    assert r.rmse.dtype == jnp.float32 and r.information.dtype == jnp.float32
+    T64 = jaxlie.SE3(jnp.asarray(r.transform.parameters(), jnp.float64))
+    assert _pose_err(T64, T3) < 1e-4
+
+
+# ------------------------------------------------------------------------------------------- 2D
+@pytest.fixture(scope="module")
+def scan_pairs():
+    tgt = _scan()
+    motions = [(0.15, -0.05, 0.04), (-0.1, 0.08, -0.06), (0.05, 0.02, 0.0), (0.2, 0.1, 0.08)]
+    Ts = [jaxlie.SE2.from_xy_theta(*m) for m in motions]
+    srcs = np.stack([np.asarray(T.inverse().apply(jnp.asarray(tgt))) for T in Ts])
+    return tgt, srcs, Ts
+
+
+def test_2d_scan_window_batched_equals_per_pair(scan_pairs):
+    band = False
+    tgt, srcs, Ts = scan_pairs
+    B = len(Ts)
+    cfg = scan_config(
+        N2, ANG[0], ANG[1] - ANG[0], search=ScanWindow(ANG[0], ANG[1] - ANG[0], 8, band=band),
+        translation_eps=1e-10, rotation_eps=1e-10, max_iterations=40,
+    )  # fmt: skip
+    mask = np.ones((B, N2), bool)
+    tg = np.broadcast_to(tgt, srcs.shape)
+    rb = jax.jit(lambda s, t: icp_batch(Cloud(s, mask), Cloud(t, mask), None, cfg))(srcs, tg)
+    one = jax.jit(lambda s, t: icp(Cloud(s, mask[0]), Cloud(t, mask[0]), None, cfg))
+    for k in range(B):
+        r1 = one(srcs[k], tgt)
+        np.testing.assert_allclose(
+            np.asarray(rb.transform.parameters()[k]),
+            np.asarray(r1.transform.parameters()),
+            atol=1e-12,
+        )
+        assert int(rb.iterations[k]) == int(r1.iterations)
+        assert _pose_err(r1.transform, Ts[k]) < 1e-6
+
+
+def test_robust_weights_match_formulas():
+    e = np.linspace(0, 3, 31)
+    k = 0.7
+    got = {
+        n: np.asarray(robust_weight(n, jnp.asarray(e**2), k))
+        for n in ("huber", "cauchy", "geman_mcclure", "none")
+    }
+    np.testing.assert_allclose(got["huber"], np.where(e <= k, 1, k / np.maximum(e, 1e-300)))
+    np.testing.assert_allclose(got["cauchy"], 1 / (1 + (e / k) ** 2))
+    np.testing.assert_allclose(got["geman_mcclure"], (k**2 / (k**2 + e**2)) ** 2)
+    np.testing.assert_allclose(got["none"], 1.0)
+    g = jax.grad(lambda x: robust_weight("huber", x**2, k))(0.0)
+    assert np.isfinite(float(g))
+
+
+def test_robust_kernels_reject_outliers():
+    """2D p2p with 30 % of the source replaced by far clutter: plain least squares is pulled away,
+    the robust kernels are not."""
+    rng = np.random.default_rng(3)
+    tgt = _scan()
+    src = np.array(T2.inverse().apply(jnp.asarray(tgt)))
+    bad = rng.choice(N2, int(0.3 * N2), replace=False)
+    src[bad] += rng.normal(0, 1.0, (len(bad), 2)) + 1.0
+    ones = np.ones(N2, bool)
+    errs = {}
+    for kern in ("none", "huber", "geman_mcclure"):
+        cfg = ICPConfig(method="p2p", kernel=kern, kernel_scale=0.05, max_correspondence_distance=5.0,
+                        search=BruteForce(), max_iterations=80, translation_eps=1e-9, rotation_eps=1e-9)  # fmt: skip
+        r = icp(Cloud(jnp.asarray(src), ones), Cloud(jnp.asarray(tgt), ones), None, cfg)
+        errs[kern] = _pose_err(r.transform, T2)
+    assert errs["none"] > 0.02
+    for kern in ("huber", "geman_mcclure"):
+        assert errs[kern] < 0.3 * errs["none"], errs
+
+
+# ------------------------------------------------------------------------------------ gradients
+def _fd_check(f, x, idx, eps=1e-6, rtol=2e-4, atol=1e-7):
+    J = np.asarray(jax.jacrev(f)(x))
+    for i, j in idx:
+        xp = x.at[i, j].add(eps)
+        xm = x.at[i, j].add(-eps)
+        fd = (np.asarray(f(xp)) - np.asarray(f(xm))) / (2 * eps)
+        np.testing.assert_allclose(J[:, i, j], fd, rtol=rtol, atol=atol)
+    assert np.all(np.isfinite(J))
+    return J
+
+
+def test_gradient_wrt_source_points_2d_p2plane_matches_fd():
+    rng = np.random.default_rng(4)
+    tgt = jnp.asarray(_scan())
+    src = jnp.asarray(np.asarray(T2.inverse().apply(tgt)) + rng.normal(0, 0.005, (N2, 2)))
+    ones = jnp.ones(N2, bool)
+    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], fixed_iterations=True, max_iterations=8)
+
+    @jax.jit
+    def f(s):
+        T = icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg).transform
+        return jnp.concatenate([T.translation(), T.rotation().as_radians()[None]])
+
+    J = _fd_check(f, src, [(0, 0), (10, 1), (90, 0), (150, 1)])
+    assert np.abs(J).max() > 0  # the transform does depend on the source points
+
+
+def test_gradient_wrt_source_points_3d_p2p_svd_matches_fd():
+    rng = np.random.default_rng(5)
+    n = 60
+    tgt = jnp.asarray(_planes(n, seed=2))
+    src = jnp.asarray(np.asarray(T3.inverse().apply(tgt)) + rng.normal(0, 0.005, (n, 3)))
+    ones = jnp.ones(n, bool)
+    cfg = _cfg("p2p", fixed_iterations=True, max_iterations=8, max_correspondence_distance=2.0)
+
+    @jax.jit
+    def f(s):
+        return icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg).transform.log()
+
+    _fd_check(f, src, [(0, 0), (7, 2), (33, 1), (59, 0)])
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError):
+        ICPConfig(method="plane")
+    with pytest.raises(ConfigError):
+        ICPConfig(kernel="tukey")
+    with pytest.raises(ConfigError):
+        ICPConfig(max_iterations=0)
+    with pytest.raises(ConfigError):
+        ICPConfig(max_correspondence_distance=-1.0)
+
+
+def test_icp_batch_chunks_equal_full_vmap(scan_pairs):
+    tgt, srcs, _ = scan_pairs
+    B = len(srcs)
+    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], max_iterations=15)
+    mask = np.ones((B, N2), bool)
+    tg = np.broadcast_to(tgt, srcs.shape)
+    full = icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg)
+    chunked = icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg, chunk=2)
+    np.testing.assert_allclose(
+        np.asarray(chunked.transform.parameters()),
+        np.asarray(full.transform.parameters()),
+        atol=1e-12,
+    )
+    with pytest.raises(ConfigError):
+        icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg, chunk=3)

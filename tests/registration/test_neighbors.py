@@ -1,0 +1,129 @@
+"""Neighbour search, voxel downsampling and normals against SciPy / NumPy references."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from jaxslam.registration import (
+    BruteForce,
+    ScanWindow,
+    VoxelHash,
+    build_index,
+    estimate_normals,
+    nearest,
+    voxel_downsample,
+)
+from jaxslam.registration.normals import smallest_eigvec
+
+RNG = np.random.default_rng(0)
+TGT = RNG.uniform(0, 10, (1500, 3))
+QRY = RNG.uniform(0, 10, (400, 3))
+TMASK = np.ones(len(TGT), bool)
+TMASK[::7] = False  # padded / invalid targets must never be returned
+
+
+@pytest.fixture(scope="module")
+def reference():
+    valid = np.flatnonzero(TMASK)
+    d, j = cKDTree(TGT[valid]).query(QRY)
+    return d, valid[j]
+
+
+def test_brute_force_equals_kdtree(reference):
+    d_ref, j_ref = reference
+    idx = build_index(jnp.asarray(TGT), jnp.asarray(TMASK), BruteForce(chunk=128))
+    j, d2 = jax.jit(lambda q: nearest(idx, q, BruteForce(chunk=128)))(QRY)
+    np.testing.assert_array_equal(np.asarray(j), j_ref)
+    np.testing.assert_allclose(np.sqrt(np.asarray(d2)), d_ref, rtol=1e-12)
+
+
+@pytest.mark.parametrize("block,cell", [(3, 1.0), (2, 2.0)])
+def test_voxel_hash_exact_within_its_radius(reference, block, cell):
+    d_ref, j_ref = reference
+    s = VoxelHash(cell_size=cell, capacity=64, block=block, chunk=128)
+    idx = build_index(jnp.asarray(TGT), jnp.asarray(TMASK), s)
+    j, d2 = jax.jit(lambda q: nearest(idx, q, s))(QRY)
+    j, d = np.asarray(j), np.sqrt(np.asarray(d2))
+    radius = cell if block == 3 else cell / 2
+    inside = d_ref < radius
+    assert inside.mean() > 0.9
+    np.testing.assert_array_equal(j[inside], j_ref[inside])
+    # beyond the guaranteed radius: either nothing found or a valid, no-closer point
+    out = ~inside & np.isfinite(d)
+    assert np.all(d[out] >= d_ref[out] - 1e-12)
+    assert np.all(TMASK[j[np.isfinite(d)]])
+
+
+@pytest.mark.parametrize("band", [True, False])
+def test_scan_window_matches_brute_force_on_a_scan(band):
+    n = 360
+    ang = -np.pi / 2 + np.pi / n * np.arange(n)
+    r = 6 + np.sin(2 * ang)
+    tgt = np.stack([r * np.cos(ang), r * np.sin(ang)], -1)
+    th = 0.05
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    q = (tgt + RNG.normal(0, 0.01, tgt.shape)) @ R.T + [0.1, 0.05]
+    mask = np.ones(n, bool)
+    mask[100:110] = False
+    s = ScanWindow(ang[0], ang[1] - ang[0], half_width=10, band=band)
+    idx = build_index(jnp.asarray(tgt), jnp.asarray(mask), s)
+    j, d2 = nearest(idx, jnp.asarray(q), s, jnp.ones(n, bool))
+    valid = np.flatnonzero(mask)
+    d_ref, j_ref = cKDTree(tgt[valid]).query(q)
+    agree = np.asarray(j) == valid[j_ref]
+    assert agree.mean() > 0.95
+    assert np.all(np.sqrt(np.asarray(d2)) >= d_ref - 1e-12)
+    assert np.all(mask[np.asarray(j)])
+
+
+def _np_voxel(points, voxel):
+    cells = np.floor(points / voxel).astype(np.int64)
+    _, inv = np.unique(cells, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    cnt = np.bincount(inv)
+    cent = np.stack([np.bincount(inv, points[:, k]) / cnt for k in range(points.shape[1])], -1)
+    return cent
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_voxel_downsample_equals_numpy(dim):
+    pts = RNG.uniform(-3, 3, (2000, dim))
+    mask = RNG.random(2000) > 0.2
+    ref = _np_voxel(pts[mask], 0.5)
+    out = voxel_downsample(jnp.asarray(pts), jnp.asarray(mask), 0.5, 4096)
+    got = np.asarray(out.points)[np.asarray(out.mask)]
+    assert int(out.num_voxels) == len(ref) == len(got)
+    key = lambda a: np.lexsort(a.T[::-1])  # noqa: E731
+    np.testing.assert_allclose(got[key(got)], ref[key(ref)], atol=1e-12)
+    # capacity overflow: only the first C voxels are kept and the count says how many exist
+    small = voxel_downsample(jnp.asarray(pts), jnp.asarray(mask), 0.5, 10)
+    assert int(small.mask.sum()) == 10 and int(small.num_voxels) == len(ref)
+
+
+@pytest.mark.parametrize("d", [2, 3])
+def test_smallest_eigvec_matches_eigh(d):
+    A = RNG.normal(size=(200, d, d))
+    C = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(d)
+    v = np.asarray(smallest_eigvec(jnp.asarray(C)))
+    w, V = np.linalg.eigh(C)
+    cos = np.abs(np.sum(v * V[:, :, 0], -1))
+    np.testing.assert_allclose(cos, 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("search", [VoxelHash(cell_size=0.5), BruteForce()], ids=["voxel", "brute"])
+def test_normals_of_a_plane(search):
+    n = np.array([0.2, -0.3, 0.93])
+    n /= np.linalg.norm(n)
+    u = np.cross(n, [1, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    ab = RNG.uniform(-2, 2, (800, 2))
+    pts = ab[:, :1] * u + ab[:, 1:] * v + 1.0 * n + RNG.normal(0, 1e-3, (800, 1)) * n
+    normals, ok = estimate_normals(jnp.asarray(pts), jnp.ones(800, bool), search, k=10)
+    cos = np.abs(np.asarray(normals)[np.asarray(ok)] @ n)
+    assert np.asarray(ok).mean() > 0.95
+    assert np.median(cos) > 0.999 and cos.min() > 0.99

@@ -1,0 +1,133 @@
+"""Point-target GM-PHD: equals a plain NumPy implementation step by step; beats/matches Stone Soup."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from benchmarks.baselines.gmphd_numpy import NumpyGMPHD
+from jaxslam.errors import ConfigError
+from jaxslam.tracking import GaussianMixture, PHDConfig, evaluate_run, extract_states
+from jaxslam.tracking.mixture import merge_cap
+
+from ._helpers import np_sets, run_steps
+
+
+def _reference(p, use_spawn):
+    f = lambda a: np.asarray(a, float)  # noqa: E731
+    births = list(zip(f(p.birth_weights), f(p.birth_means), f(p.birth_covs), strict=True))
+    spawns = (
+        list(zip(f(p.spawn_weights), f(p.spawn_F), f(p.spawn_offsets), f(p.spawn_Q), strict=True))
+        if use_spawn
+        else []
+    )
+    kappa = float(p.clutter_rate / p.clutter_area)
+    return NumpyGMPHD(p.F, p.Q, p.H, p.R, p.p_survival, p.p_detect, kappa, births, spawns)
+
+
+@pytest.mark.parametrize("use_spawn", [True])
+def test_equals_numpy_reference_step_by_step(vo_ma, use_spawn):
+    p, sc, step = vo_ma["params"], vo_ma["sc"], vo_ma["step"]
+    cfg = vo_ma["config_spawn"] if use_spawn else vo_ma["config"]
+    ref = _reference(p, use_spawn)
+    Zs = np_sets(sc.Z, sc.Zmask)
+    mixes, infos = run_steps(step, p, cfg, sc.Z, sc.Zmask, n=30)
+    for k, mix in enumerate(mixes):
+        comps = ref.step(Zs[k])
+        m = np.asarray(mix.mask)
+        assert m.sum() == len(comps), f"scan {k}: {m.sum()} vs {len(comps)} components"
+        w = np.asarray(mix.weights)[m]
+        order = np.argsort(-w, kind="stable")
+        np.testing.assert_allclose(w[order], [c[0] for c in comps], rtol=1e-9, atol=1e-300)
+        np.testing.assert_allclose(
+            np.asarray(mix.means)[m][order], [c[1] for c in comps], rtol=1e-9, atol=1e-8
+        )
+        np.testing.assert_allclose(
+            np.asarray(mix.covs)[m][order], [c[2] for c in comps], rtol=1e-9, atol=1e-8
+        )
+        est = ref.estimates()
+        assert int(infos[k].n_estimates) == len(est)
+        np.testing.assert_allclose(
+            np.asarray(infos[k].estimates)[np.asarray(infos[k].estimate_mask)], est, rtol=1e-9
+        )
+    # no recompilation for new values of the same shapes
+    n_cache = step._cache_size()
+    step(mixes[-1], sc.Z[40] + 1.0, sc.Zmask[40], p, config=cfg)
+    assert step._cache_size() == n_cache
+
+
+def test_matches_or_beats_stonesoup(vo_ma):
+    """Same 60 measurement sets, same model and reduction as Stone Soup's GM-PHD: T = 1e-5, U = 4,
+    Jmax = 100, no spawn (Stone Soup has none), merged weights clipped at 1 (as its reducer does);
+    Stone Soup gates at Mahalanobis 5 and spreads pruned weight, we do neither."""
+    from benchmarks.phd import ospa_np, stonesoup_gmphd
+
+    p, sc, step, truth, alive = (vo_ma[k] for k in ("params", "sc", "step", "truth", "alive"))
+    n = 60
+    cfg = vo_ma["config"]
+    _, infos = run_steps(step, p, cfg, sc.Z, sc.Zmask, n=n)
+    est_ss, _ = stonesoup_gmphd(np_sets(sc.Z[:n], sc.Zmask[:n]), p)
+    T = np_sets(truth[:n], alive[:n])
+    E = [np.asarray(i.estimates)[np.asarray(i.estimate_mask)] for i in infos]
+    ospa_ours = np.mean([ospa_np(T[k], E[k]) for k in range(n)])
+    ospa_ss = np.mean([ospa_np(T[k], est_ss[k]) for k in range(n)])
+    card_ours = np.mean([abs(len(E[k]) - len(T[k])) for k in range(n)])
+    card_ss = np.mean([abs(len(est_ss[k]) - len(T[k])) for k in range(n)])
+    assert ospa_ours <= ospa_ss * 1.05 + 0.5, (ospa_ours, ospa_ss)
+    assert card_ours <= card_ss + 0.05, (card_ours, card_ss)
+    # and both track: far below the cut-off
+    assert ospa_ours < 30.0
+
+
+def test_jax_ospa_equals_scipy_on_run(vo_ma):
+    p, sc, step, truth, alive = (vo_ma[k] for k in ("params", "sc", "step", "truth", "alive"))
+    _, infos = run_steps(step, p, vo_ma["config"], sc.Z, sc.Zmask, n=20)
+    info = jax.tree.map(lambda *x: jnp.stack(x), *infos)
+    score = jax.jit(evaluate_run)(info, truth[:20], alive[:20])
+    from benchmarks.phd import ospa_np
+
+    ref = [
+        ospa_np(
+            np.asarray(truth[k])[np.asarray(alive[k])],
+            np.asarray(info.estimates[k])[np.asarray(info.estimate_mask[k])],
+        )
+        for k in range(20)
+    ]
+    np.testing.assert_allclose(np.asarray(score.ospa), ref, rtol=1e-6, atol=1e-6)
+
+
+def test_extract_states_multiplicity():
+    w = jnp.asarray([1.6, 0.7, 0.4, 2.4, 0.0], jnp.float32)
+    m = jnp.arange(10.0, dtype=jnp.float32).reshape(5, 2)
+    mix = GaussianMixture(w, m, jnp.broadcast_to(jnp.eye(2, dtype=jnp.float32), (5, 2, 2)), w > 0)
+    est = extract_states(mix, max_estimates=4)
+    # heaviest first: 2.4 -> 2 copies, 1.6 -> 2 copies, 0.7 -> 1 copy (does not fit: overflow 1)
+    assert int(est.count) == 5 and int(est.overflow) == 1
+    np.testing.assert_array_equal(np.asarray(est.states), np.asarray(m)[[3, 3, 0, 0]])
+    assert est.states.dtype == jnp.float32
+
+
+def test_merge_cap_counts_what_the_cap_drops():
+    K = 6
+    w = jnp.linspace(1.0, 0.5, K)
+    means = jnp.stack([jnp.arange(K) * 100.0, jnp.zeros(K)], 1)  # far apart: nothing merges
+    covs = jnp.broadcast_to(jnp.eye(2), (K, 2, 2))
+    mix, dropped = merge_cap(w, means, covs, jnp.ones(K, bool), 4.0, 4)
+    assert int(dropped) == 2 and int(mix.mask.sum()) == 4
+    np.testing.assert_allclose(np.asarray(mix.weights), np.asarray(w[:4]), rtol=1e-6)
+    # two close ones merge into their moment match
+    means2 = means.at[1].set(jnp.asarray([0.5, 0.0]))
+    mix2, _ = merge_cap(w, means2, covs, jnp.ones(K, bool), 4.0, 6)
+    wm = float(w[0] + w[1])
+    np.testing.assert_allclose(float(mix2.weights[0]), wm, rtol=1e-6)
+    mbar = (w[0] * means2[0] + w[1] * means2[1]) / wm
+    np.testing.assert_allclose(np.asarray(mix2.means[0]), np.asarray(mbar), rtol=1e-6)
+
+
+def test_config_validation():
+    with pytest.raises(ConfigError):
+        PHDConfig(max_components=0)
+    with pytest.raises(ConfigError):
+        PHDConfig(prune_threshold=2.0)
