@@ -78,15 +78,6 @@ def _inv2(Z):
     return jnp.stack([jnp.stack([Z[1, 1], -Z[0, 1]]), jnp.stack([-Z[1, 0], Z[0, 0]])]) / det, det
 
 
-def _mm(A, B):
-    """Small matrix product written as broadcast multiply-adds over the (tiny) inner dimension.
-
-    XLA on the CPU turns these into one loop fusion, also under ``vmap``, where a batched dot of
-    2x3 by 3xn matrices would go through a slow generic batched-matmul path.
-    """
-    return sum(A[:, j, None] * B[None, j, :] for j in range(A.shape[1]))
-
-
 def _innovation(x, P, slot, y, S):
     """Innovation of measurement ``y`` of the landmark in ``slot``: (v, Z, Zinv, det, HP)."""
     n = x.shape[0]
@@ -95,8 +86,8 @@ def _innovation(x, P, slot, y, S):
     pr = x[:3]
     pl = lax.dynamic_slice(x, (i,), (2,))
     h, Hr, Hl = observation_jacobians(pr, pl)
-    HP = _mm(Hr, P[:3, :]) + _mm(Hl, lax.dynamic_slice(P, (i, zero), (2, n)))  # (2, n) = H P
-    E = _mm(HP[:, :3], Hr.T) + _mm(lax.dynamic_slice(HP, (zero, i), (2, 2)), Hl.T)
+    HP = Hr @ P[:3, :] + Hl @ lax.dynamic_slice(P, (i, zero), (2, n))  # (2, n) = H P
+    E = HP[:, :3] @ Hr.T + lax.dynamic_slice(HP, (zero, i), (2, 2)) @ Hl.T
     Z = symmetrize(E + S)
     v = y - h
     v = v.at[1].set(wrap_angle(v[1]))
@@ -105,20 +96,15 @@ def _innovation(x, P, slot, y, S):
 
 
 def _apply_update(x, P, v, Z, Zi, HP, accept, joseph: bool):
-    K = _mm(HP.T, Zi)  # (n, 2) = P H^T Z^-1
+    K = HP.T @ Zi  # (n, 2) = P H^T Z^-1
     K = jnp.where(accept, K, jnp.zeros_like(K))
-    x = x + K[:, 0] * v[0] + K[:, 1] * v[1]
-    k0, k1 = K[:, 0], K[:, 1]
+    x = x + K @ v
     if joseph:
-        # expanded Joseph form P + K B + (K B)^T with B = Z K^T / 2 - H P, written as outer
-        # products of vectors (one loop fusion over P, no transposed operand)
-        b0 = 0.5 * (Z[0, 0] * k0 + Z[0, 1] * k1) - HP[0]
-        b1 = 0.5 * (Z[1, 0] * k0 + Z[1, 1] * k1) - HP[1]
-        P = P + (k0[:, None] * b0[None, :] + k1[:, None] * b1[None, :]) + (b0[:, None] * k0[None, :] + b1[:, None] * k1[None, :])
+        B = 0.5 * (Z @ K.T) - HP  # (2, n): P + K B + (K B)^T is the expanded Joseph form
+        A = K @ B
+        P = P + A + A.T
     else:
-        c0 = Z[0, 0] * k0 + Z[1, 0] * k1  # (K Z)[:, 0]
-        c1 = Z[0, 1] * k0 + Z[1, 1] * k1
-        P = P - (c0[:, None] * k0[None, :] + c1[:, None] * k1[None, :])
+        P = P - (K @ Z) @ K.T
     return x, P
 
 

@@ -44,6 +44,7 @@ SMALL_3D = [
     "se-sync/tinyGrid3D.g2o",
     "se-sync/smallGrid3D.g2o",
 ]
+# only files present in the shared data folder (others named in SOURCES.md are withheld)
 MEDIUM_2D = [
     "se-sync/MIT.g2o",
     "se-sync/CSAIL.g2o",
@@ -51,19 +52,14 @@ MEDIUM_2D = [
     "se-sync/manhattan.g2o",
     "dpgo/input_M3500_g2o.g2o",
     "dpgo/kitti_06.g2o",
-    "se-sync/kitti_05.g2o",
 ]
 LARGE = [  # (file, strict): strict=False where GTSAM's LM does not converge in 100 iterations
     ("gtsam/w20000.txt", False),
     ("se-sync/kitti_00.g2o", True),
     ("se-sync/kitti_02.g2o", True),
-    ("se-sync/city10000.g2o", True),
-    ("se-sync/ais2klinik.g2o", True),
     ("se-sync/sphere2500.g2o", True),
     ("se-sync/parking-garage.g2o", True),
     ("se-sync/sphere_bignoise_vertex3.g2o", False),
-    ("se-sync/torus3D.g2o", False),
-    ("se-sync/cubicle.g2o", False),
 ]
 
 
