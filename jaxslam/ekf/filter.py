@@ -260,37 +260,28 @@ def initialize(
     z = meas.z.astype(state.x.dtype)
     one = config.init == "one"
 
-    def still_new(st, y, mid, k):
-        if config.association == "indexed":
-            return ~st.mask[k]
+    if config.association == "indexed":
+        return _initialize_indexed(state, z, new, S, one)
+
+    def still_new(st, y, mid):
         if config.association == "known":
             return ~_known_slot(st.mask, st.ids, mid)[1]
         d2 = _nn_distances(st.x, st.P, y, S, st.mask)
         return jnp.min(d2) > config.new_landmark_threshold
 
-    if config.association == "indexed":
-        return _initialize_indexed(state, z, new, S, one)
-
     def body(carry, m):
         st, added, over = carry
-        y, mid, cand, k = m
-        cand = cand & still_new(st, y, mid, k)
+        y, mid, cand = m
+        cand = cand & still_new(st, y, mid)
         if one:
             cand = cand & (added == 0)
-        if config.association == "indexed":
-            slot, room = k, jnp.ones((), bool)
-        else:
-            slot, room = jnp.minimum(st.n, C - 1), st.n < C
+        slot, room = jnp.minimum(st.n, C - 1), st.n < C
         do = cand & room
         st = _add_landmark(st, y, mid, S, slot, do)
         return (st, added + do.astype(jnp.int32), over + (cand & ~room).astype(jnp.int32)), None
 
-    K = z.shape[0]
     zero = jnp.zeros((), jnp.int32)
-    ids = jnp.arange(K, dtype=jnp.int32) if config.association == "indexed" else meas.ids
-    (state, added, over), _ = lax.scan(
-        body, (state, zero, zero), (z, ids, new, jnp.arange(K, dtype=jnp.int32)), unroll=config.unroll
-    )
+    (state, added, over), _ = lax.scan(body, (state, zero, zero), (z, meas.ids, new), unroll=config.unroll)
     if one:  # with a full map every candidate of the step is dropped, not only the first
         over = jnp.where(over > 0, jnp.sum(new.astype(jnp.int32)), 0)
     return state, added, over
