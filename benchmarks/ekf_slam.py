@@ -38,6 +38,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=None)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--unroll", type=int, default=None, help="measurement-loop unroll (default: default_config's)")
     args = ap.parse_args()
     runs = args.runs or (200 if args.quick else 1000)
     repeats = args.repeats or (2 if args.quick else 3)
@@ -45,7 +46,7 @@ def main() -> None:
 
     sc = CloisterScenario()
     params = EkfParams.from_std(sc.q, sc.s)
-    cfg = default_config(sc)
+    cfg = default_config(sc) if args.unroll is None else default_config(sc, unroll=args.unroll)
     key = jax.random.PRNGKey(0)
 
     # ours: Monte Carlo in one jitted call
@@ -91,7 +92,7 @@ def main() -> None:
     print(f"{'time for ' + str(runs) + ' runs [s]':34s}{t_ours:14.2f}{runs * np_per_run:14.1f}{'':>10s}")
     print(f"{'single run, per step [us]':34s}{ours_step_us:14.1f}{np_step_us:14.1f}{np_step_us / ours_step_us:10.1f}")
     print(f"{'compile time [s]':34s}{compile_s:14.1f}{'-':>14s}")
-    print(f"(ours: median of {repeats} calls, batch_size {args.batch_size}; NumPy: median of {n_np} runs, scaled)")
+    print(f"(ours: median of {repeats} calls, batch_size {args.batch_size}, unroll {cfg.unroll}; NumPy: median of {n_np} runs, scaled)")
     print(json.dumps({
         "benchmark": "ekf_slam_monte_carlo",
         "metric": "runs_per_s",
@@ -101,6 +102,8 @@ def main() -> None:
         "ratio": round(ratio, 3),
         "higher_is_better": True,
         "runs": runs,
+        "batch_size": args.batch_size,
+        "unroll": cfg.unroll,
         "compile_s": round(compile_s, 2),
         "single_run_step_us_ours": round(ours_step_us, 2),
         "single_run_step_us_anchor": round(np_step_us, 2),

@@ -36,6 +36,7 @@ __all__ = [
 def default_config(scenario: CloisterScenario = CloisterScenario(), **kw) -> EkfConfig:
     """Filter configuration for a cloister scenario: one slot per landmark, indexed rows."""
     n = scenario.landmarks.shape[0]
+    kw.setdefault("unroll", 4)  # 4 measurement updates per loop iteration: measured fastest here
     return EkfConfig(capacity=n, motion="odometry", association=kw.pop("association", "indexed"), **kw)
 
 
