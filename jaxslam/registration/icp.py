@@ -30,6 +30,7 @@ import jaxlie
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
 from jaxslam.registration.neighbors import (
+    band_match,
     BruteForce,
     NeighborIndex,
     ScanWindow,
@@ -271,7 +272,12 @@ def normalize(T: jaxlie.SE2 | jaxlie.SE3) -> jaxlie.SE2 | jaxlie.SE3:
 def transform_points(T: jaxlie.SE2 | jaxlie.SE3, p: Float[Array, "N d"]) -> Float[Array, "N d"]:
     """``T p`` for a batch of points (rotation matrix + translation)."""
     R = T.rotation().as_matrix()
-    return p @ R.T + T.translation()
+    # written out (broadcast products): batched (N, d) @ (d, d) dots are slow under vmap on the CPU
+    d = p.shape[-1]
+    out = T.translation()[None, :]
+    for k in range(d):
+        out = out + p[:, k : k + 1] * R[:, k][None, :]
+    return out
 
 
 def _safe_norm(d2):
@@ -392,8 +398,14 @@ def _solve3(A, b):
 def _gn_step(p, q, n, w, dim, eps):
     J = _jacobians(p, n)
     r = jnp.sum(n * (p - q), -1)
-    H = jnp.einsum("n,ni,nj->ij", w, J, J)
-    g = jnp.einsum("n,ni,n->i", w, J, r)
+    # the 6 + 3 distinct entries as plain sums: under vmap, einsum here becomes batched tiny dots
+    # (or YNN reductions) that were most of a 2D iteration on the CPU
+    k = J.shape[-1]
+    cols = [J[:, a] for a in range(k)]
+    wc = [w * c for c in cols]
+    ent = {(a, b): jnp.sum(wc[a] * cols[b]) for a in range(k) for b in range(a, k)}
+    H = jnp.stack([jnp.stack([ent[min(a, b), max(a, b)] for b in range(k)]) for a in range(k)])
+    g = jnp.stack([jnp.sum(c * r) for c in wc])
     k = H.shape[0]
     scale = jnp.trace(H) / k
     ok_scale = scale > 0
@@ -428,11 +440,18 @@ def _default_params(config: ICPConfig, dtype) -> ICPParams:
 def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig):
     """Correspondences at T: transformed source points, targets, normals, weights, inliers, d2."""
     p = transform_points(T, src.points)
-    idx, d2n = nearest(tgt.index, p, config.search, src.mask)
-    q = tgt.index.points[idx]
-    n = tgt.normals[idx]
+    if isinstance(config.search, ScanWindow) and config.search.band and p.shape[-1] == 2:
+        _, d2n, q, (n, nok) = band_match(
+            tgt.index, p, src.mask, config.search, (tgt.normals, tgt.normal_ok)
+        )
+        nok = nok.reshape(-1)
+    else:
+        idx, d2n = nearest(tgt.index, p, config.search, src.mask)
+        q = tgt.index.points[idx]
+        n = tgt.normals[idx]
+        nok = tgt.normal_ok[idx]
     maxd2 = params.max_correspondence_distance**2
-    inl = src.mask & (d2n <= maxd2) & tgt.normal_ok[idx]
+    inl = src.mask & (d2n <= maxd2) & nok
     if config.method == "p2plane":
         e2 = jnp.sum(n * (p - q), -1) ** 2
     else:

@@ -28,6 +28,7 @@ import numpy as np
 from jaxslam._types import Array, Bool, Float, Int
 
 __all__ = [
+    "band_match",
     "BruteForce",
     "ScanWindow",
     "VoxelHash",
@@ -272,9 +273,9 @@ def _chunk_of(search: SearchConfig, m: int) -> int:
     return search.chunk
 
 
-def _band_nearest(index: NeighborIndex, q, qmask, search: ScanWindow):
+def _band_shift(q, qmask, search: ScanWindow):
+    """Per-pair beam shift of the band (see :class:`ScanWindow`), as an int32 scalar."""
     n = q.shape[0]
-    m = index.points.shape[0]
     w = search.half_width
     x, y = q[:, 0], q[:, 1]
     ok = qmask & ((x * x + y * y) > 0)
@@ -289,30 +290,70 @@ def _band_nearest(index: NeighborIndex, q, qmask, search: ScanWindow):
         shift = jnp.where(
             jnp.sum(near) > 0, jnp.sum(near * off) / jnp.maximum(jnp.sum(near), 1.0), shift
         )
-    s = jnp.clip(jnp.round(shift), -n, n).astype(jnp.int32)
+    return jnp.clip(jnp.round(shift), -n, n).astype(jnp.int32)
+
+
+def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
+    """Band nearest neighbours with per-target fields carried along, without any gather.
+
+    Each of the ``2 * half_width + 1`` band offsets is a contiguous slice of the padded target
+    arrays; a running minimum keeps the best candidate's coordinates and ``fields`` (each (M,) or
+    (M, k)), so the matched target points come out directly (under ``vmap`` a gather per
+    correspondence is the slowest part of a 2D ICP iteration on the CPU).
+
+    Returns:
+        (idx (N,) int32, d2 (N,) with inf where none, matched points (N, 2), matched fields).
+    """
+    q = jax.lax.stop_gradient(q)
+    n = q.shape[0]
+    m = index.points.shape[0]
+    w = search.half_width
+    s = _band_shift(q, qmask, search)
     pad = n + w
     big = jnp.asarray(_BIG, q.dtype)
-    tx = jnp.where(index.mask, index.points[:, 0], big)
-    ty = jnp.where(index.mask, index.points[:, 1], big)
-    tail = max(0, n + 2 * w + pad - m - pad)
-    tx = jnp.concatenate(
-        [jnp.full((pad,), big, q.dtype), tx, jnp.full((pad + tail,), big, q.dtype)]
-    )
-    ty = jnp.concatenate(
-        [jnp.full((pad,), big, q.dtype), ty, jnp.full((pad + tail,), big, q.dtype)]
-    )
+    tail = max(0, n + 2 * w - m)
+
+    def padded(a, fill):
+        a2 = a.reshape(m, -1)
+        fill_pad = jnp.full((pad, a2.shape[1]), fill, a2.dtype)
+        fill_tail = jnp.full((pad + tail, a2.shape[1]), fill, a2.dtype)
+        return jnp.concatenate([fill_pad, a2, fill_tail], 0)
+
+    tx = padded(jnp.where(index.mask, index.points[:, 0], big), big)
+    ty = padded(jnp.where(index.mask, index.points[:, 1], big), big)
+    fs = [padded(f, 0) for f in fields]
     start = pad + s - w
-    bx = jax.lax.dynamic_slice(tx, (start,), (n + 2 * w,))
-    by = jax.lax.dynamic_slice(ty, (start,), (n + 2 * w,))
-    d2 = jnp.stack(
-        [(bx[k : k + n] - x) ** 2 + (by[k : k + n] - y) ** 2 for k in range(2 * w + 1)], -1
-    )
-    k = _argmin_packed(d2)
-    j = jnp.arange(n, dtype=jnp.int32) + s - w + k
-    dmin = jnp.take_along_axis(d2, k[:, None], -1)[:, 0]
-    found = (j >= 0) & (j < m) & (dmin < big)
+    zero = jnp.zeros((), jnp.int32)
+
+    def band(a):
+        return jax.lax.dynamic_slice(a, (start, zero), (n + 2 * w, a.shape[1]))
+
+    bx, by = band(tx)[:, 0], band(ty)[:, 0]
+    bf = [band(f) for f in fs]
+    x, y = q[:, 0], q[:, 1]
+    best = best_k = None
+    for k in range(2 * w + 1):
+        d2 = (bx[k : k + n] - x) ** 2 + (by[k : k + n] - y) ** 2
+        if best is None:
+            best, best_k = d2, jnp.zeros((n,), jnp.int32)
+            px, py, pf = bx[k : k + n], by[k : k + n], [f[k : k + n] for f in bf]
+        else:
+            better = d2 < best
+            best = jnp.where(better, d2, best)
+            best_k = jnp.where(better, k, best_k)
+            px = jnp.where(better, bx[k : k + n], px)
+            py = jnp.where(better, by[k : k + n], py)
+            pf = [jnp.where(better[:, None], f[k : k + n], g) for f, g in zip(bf, pf, strict=True)]
+    j = jnp.arange(n, dtype=jnp.int32) + s - w + best_k
+    found = (j >= 0) & (j < m) & (best < big)
     j = jnp.clip(j, 0, m - 1)
-    return j, jnp.where(found, dmin, jnp.inf)
+    pf = [g.reshape((n,) + f.shape[1:]).astype(f.dtype) for g, f in zip(pf, fields, strict=True)]
+    return j, jnp.where(found, best, jnp.inf), jnp.stack([px, py], -1), pf
+
+
+def _band_nearest(index: NeighborIndex, q, qmask, search: ScanWindow):
+    j, d2, _, _ = band_match(index, q, qmask, search)
+    return j, d2
 
 
 def nearest(
