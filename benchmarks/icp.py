@@ -197,13 +197,14 @@ def bench_2d(reps, n_pairs=1024, quick=False):
     a0, inc = float(log.angles[0]), float(log.angles[1] - log.angles[0])
     rows = []
     out = {}
-    variants = (
-        ("jaxslam p2plane, projected window (default)", False, None),
-        ("jaxslam p2plane, band window", True, None),
-        ("jaxslam p2plane, band window, chunks of 8 pairs", "chunk", 8),
+    variants = (  # (name, key, scan_config options)
+        ("jaxslam p2plane, band in 15-beam segments (default)", "default", {}),
+        ("jaxslam p2plane, per-point projected window", "window", {"band": False}),
+        ("jaxslam p2plane, one band per pair", "band", {"segment_beams": 0, "half_width": 8}),
     )
-    for name, band, chunk in variants:
-        cfg = scan_config(pts.shape[1], a0, inc, max_correspondence_distance=1.0, band=bool(band))
+    for name, key, opts in variants:
+        chunk = None
+        cfg = scan_config(pts.shape[1], a0, inc, max_correspondence_distance=1.0, **opts)
         f = jax.jit(
             lambda s, a, t, b, cfg=cfg, chunk=chunk: icp_batch(
                 Cloud(s, a), Cloud(t, b), None, cfg, chunk=chunk
@@ -218,7 +219,7 @@ def bench_2d(reps, n_pairs=1024, quick=False):
             1,
         )
         rows.append((name, n_pairs / t, _err2(est, gt)))
-        out[band] = (n_pairs / t, _err2(est, gt))
+        out[key] = (n_pairs / t, _err2(est, gt))
     sg_rate = {}
     for th in (1, 2):
         # the 2-thread loop is ~100x slower here (thread start-up per call): time a subset of it
@@ -257,21 +258,24 @@ def bench_2d(reps, n_pairs=1024, quick=False):
         print(f"{name:48s} {rate:10.1f} {et:13.4f} {er:15.3f}")
     best_th = max(sg_rate, key=lambda t: sg_rate[t][0])
     anchor = sg_rate[best_th][0]
-    ours = out[False][0]
+    ours = out["default"][0]
     print(
-        f"ratio ours (default) / small_gicp ({best_th} thread): {ours / anchor:.2f}; band variant {out[True][0] / anchor:.2f}; "
-        f"band in chunks of 8 {out['chunk'][0] / anchor:.2f}"
+        f"ratio ours (default) / small_gicp ({best_th} thread): {ours / anchor:.2f}; "
+        f"projected window {out['window'][0] / anchor:.2f}; one band per pair {out['band'][0] / anchor:.2f}"
     )
     return (
         ours,
         anchor,
         best_th,
         {
-            "ours_band_pairs_per_s": out[True][0],
-            "ours_err_m": out[False][1][0],
-            "ours_err_deg": out[False][1][1],
-            "ours_band_err_m": out[True][1][0],
-            "ours_band_chunk8_pairs_per_s": out["chunk"][0],
+            "ours_err_m": out["default"][1][0],
+            "ours_err_deg": out["default"][1][1],
+            "ours_window_pairs_per_s": out["window"][0],
+            "ours_window_err_m": out["window"][1][0],
+            "ours_window_err_deg": out["window"][1][1],
+            "ours_band_pairs_per_s": out["band"][0],
+            "ours_band_err_m": out["band"][1][0],
+            "ours_band_err_deg": out["band"][1][1],
             "small_gicp_err_m": sg_rate[best_th][1][0],
             "small_gicp_err_deg": sg_rate[best_th][1][1],
             "pairs": n_pairs,

@@ -149,7 +149,9 @@ class ICPConfig:
                     raise ConfigError(
                         f"invalid VoxelHash {s!r} (cell_size > 0, capacity >= 1, block 2 or odd)"
                     )
-            if isinstance(s, ScanWindow) and (not s.angle_increment > 0 or s.half_width < 0):
+            if isinstance(s, ScanWindow) and (
+                not s.angle_increment > 0 or s.half_width < 0 or s.segment_beams < 0
+            ):
                 raise ConfigError(f"invalid ScanWindow {s!r}")
             if isinstance(s, BruteForce) and s.chunk < 1:
                 raise ConfigError(f"invalid BruteForce {s!r}")
@@ -228,15 +230,23 @@ def scan_config(
     angle_increment: float,
     method: str = "p2plane",
     max_correspondence_distance: float = 0.5,
-    half_width: int = 8,
-    band: bool = False,
+    half_width: int | None = None,
+    band: bool = True,
+    segment_beams: int = 15,
     **overrides,
 ) -> ICPConfig:
-    """The configuration for 2D scans ordered by beam angle (CARMEN, RPLIDAR after sorting):
-    windowed correspondence search over ``2 * half_width + 1`` beams (per-point projected window
-    by default; ``band=True`` is the faster per-pair band), PCA normals of 5 beams."""
+    """The configuration for 2D scans ordered by beam angle (CARMEN, RPLIDAR after sorting).
+
+    Default: the band search in segments of ``segment_beams`` consecutive beams, each segment with
+    its own beam shift, comparing ``2 * half_width + 1`` beams (half_width 4); on 1024 Intel
+    pairs it is as accurate as the per-point projected window (``band=False``, half_width 8) and
+    faster (``benchmarks/icp.py``). ``segment_beams=0`` gives one band per pair (fastest, less
+    accurate near the sensor). PCA normals of 5 beams.
+    """
     del num_beams
-    win = ScanWindow(angle_min, angle_increment, half_width=half_width, band=band)
+    if half_width is None:
+        half_width = 4 if band else 8
+    win = ScanWindow(angle_min, angle_increment, half_width=half_width, band=band, segment_beams=segment_beams)
     kw = dict(
         method=method,
         max_correspondence_distance=max_correspondence_distance,

@@ -69,6 +69,10 @@ class ScanWindow:
         band: True: the per-pair band above (fast). False: each query's window is centred on
             its own projected beam (closer to the exact nearest neighbour for near points, but one
             gather per candidate: several times slower on the CPU).
+        segment_beams: (band) when > 0, the scan is split into runs of this many consecutive
+            beams, each with its own shift: it follows the parallax of near and far structure
+            along the scan, which one shift per pair cannot (on the Intel log, 15-beam segments
+            with half_width 4 are as accurate as the per-point window and faster than it).
     """
 
     angle_min: float = -np.pi / 2
@@ -76,6 +80,7 @@ class ScanWindow:
     half_width: int = 8
     normal_radius: float = 0.5
     band: bool = True
+    segment_beams: int = 0
 
 
 @dataclass(frozen=True)
@@ -273,14 +278,16 @@ def _chunk_of(search: SearchConfig, m: int) -> int:
     return search.chunk
 
 
-def _band_shift(q, qmask, search: ScanWindow):
-    """Per-pair beam shift of the band (see :class:`ScanWindow`), as an int32 scalar."""
+def _band_shift(q, qmask, search: ScanWindow, base=0, limit=None):
+    """Beam shift of a band (see :class:`ScanWindow`) for queries of beams ``base + i``, as an
+    int32 scalar in ``[-limit, limit]`` (default: the number of queries)."""
     n = q.shape[0]
+    limit = n if limit is None else limit
     w = search.half_width
     x, y = q[:, 0], q[:, 1]
     ok = qmask & ((x * x + y * y) > 0)
     bearing = jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0))
-    off = (bearing - search.angle_min) / search.angle_increment - jnp.arange(n, dtype=q.dtype)
+    off = (bearing - search.angle_min) / search.angle_increment - (base + jnp.arange(n)).astype(q.dtype)
     # robust centre of the offsets without a sort (slow on XLA:CPU): mean, then twice the mean
     # of the offsets within half_width of it
     wok = ok.astype(q.dtype)
@@ -290,7 +297,7 @@ def _band_shift(q, qmask, search: ScanWindow):
         shift = jnp.where(
             jnp.sum(near) > 0, jnp.sum(near * off) / jnp.maximum(jnp.sum(near), 1.0), shift
         )
-    return jnp.clip(jnp.round(shift), -n, n).astype(jnp.int32)
+    return jnp.clip(jnp.round(shift), -limit, limit).astype(jnp.int32)
 
 
 def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
@@ -308,46 +315,61 @@ def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
     n = q.shape[0]
     m = index.points.shape[0]
     w = search.half_width
-    s = _band_shift(q, qmask, search)
-    pad = n + w
+    L = n if search.segment_beams <= 0 else min(search.segment_beams, n)  # queries per segment
+    S = -(-n // L)  # segments (the last one padded)
+    npad = S * L
+    if npad > n:
+        q = jnp.concatenate([q, jnp.zeros((npad - n, 2), q.dtype)], 0)
+        qmask = jnp.concatenate([qmask, jnp.zeros((npad - n,), bool)], 0)
+    pad = npad + w
     big = jnp.asarray(_BIG, q.dtype)
-    tail = max(0, n + 2 * w - m)
+    tail = pad + max(0, npad + 2 * w - m)
 
     def padded(a, fill):
         a2 = a.reshape(m, -1)
         fill_pad = jnp.full((pad, a2.shape[1]), fill, a2.dtype)
-        fill_tail = jnp.full((pad + tail, a2.shape[1]), fill, a2.dtype)
+        fill_tail = jnp.full((tail, a2.shape[1]), fill, a2.dtype)
         return jnp.concatenate([fill_pad, a2, fill_tail], 0)
 
-    tx = padded(jnp.where(index.mask, index.points[:, 0], big), big)
-    ty = padded(jnp.where(index.mask, index.points[:, 1], big), big)
+    tx = padded(jnp.where(index.mask, index.points[:, 0], big), big)[:, 0]
+    ty = padded(jnp.where(index.mask, index.points[:, 1], big), big)[:, 0]
     fs = [padded(f, 0) for f in fields]
-    start = pad + s - w
-    zero = jnp.zeros((), jnp.int32)
 
-    def band(a):
-        return jax.lax.dynamic_slice(a, (start, zero), (n + 2 * w, a.shape[1]))
+    def segment(qs, qms, base):
+        sft = _band_shift(qs, qms, search, base, limit=npad)
+        start = pad + base + sft - w
+        zero = jnp.zeros((), jnp.int32)
+        bx = jax.lax.dynamic_slice(tx, (start,), (L + 2 * w,))
+        by = jax.lax.dynamic_slice(ty, (start,), (L + 2 * w,))
+        bf = [jax.lax.dynamic_slice(f, (start, zero), (L + 2 * w, f.shape[1])) for f in fs]
+        x, y = qs[:, 0], qs[:, 1]
+        best = best_k = None
+        for k in range(2 * w + 1):
+            d2 = (bx[k : k + L] - x) ** 2 + (by[k : k + L] - y) ** 2
+            if best is None:
+                best, best_k = d2, jnp.zeros((L,), jnp.int32)
+                px, py, pf = bx[k : k + L], by[k : k + L], [f[k : k + L] for f in bf]
+            else:
+                better = d2 < best
+                best = jnp.where(better, d2, best)
+                best_k = jnp.where(better, k, best_k)
+                px = jnp.where(better, bx[k : k + L], px)
+                py = jnp.where(better, by[k : k + L], py)
+                pf = [jnp.where(better[:, None], f[k : k + L], g) for f, g in zip(bf, pf, strict=True)]
+        j = base + jnp.arange(L, dtype=jnp.int32) + sft - w + best_k
+        return j, best, px, py, pf
 
-    bx, by = band(tx)[:, 0], band(ty)[:, 0]
-    bf = [band(f) for f in fs]
-    x, y = q[:, 0], q[:, 1]
-    best = best_k = None
-    for k in range(2 * w + 1):
-        d2 = (bx[k : k + n] - x) ** 2 + (by[k : k + n] - y) ** 2
-        if best is None:
-            best, best_k = d2, jnp.zeros((n,), jnp.int32)
-            px, py, pf = bx[k : k + n], by[k : k + n], [f[k : k + n] for f in bf]
-        else:
-            better = d2 < best
-            best = jnp.where(better, d2, best)
-            best_k = jnp.where(better, k, best_k)
-            px = jnp.where(better, bx[k : k + n], px)
-            py = jnp.where(better, by[k : k + n], py)
-            pf = [jnp.where(better[:, None], f[k : k + n], g) for f, g in zip(bf, pf, strict=True)]
-    j = jnp.arange(n, dtype=jnp.int32) + s - w + best_k
+    bases = jnp.arange(S, dtype=jnp.int32) * L
+    if S == 1:
+        j, best, px, py, pf = segment(q, qmask, bases[0])
+    else:
+        j, best, px, py, pf = jax.vmap(segment)(q.reshape(S, L, 2), qmask.reshape(S, L), bases)
+        j, best, px, py = (a.reshape(npad) for a in (j, best, px, py))
+        pf = [g.reshape((npad,) + g.shape[2:]) for g in pf]
+    j, best, px, py = j[:n], best[:n], px[:n], py[:n]
     found = (j >= 0) & (j < m) & (best < big)
     j = jnp.clip(j, 0, m - 1)
-    pf = [g.reshape((n,) + f.shape[1:]).astype(f.dtype) for g, f in zip(pf, fields, strict=True)]
+    pf = [g[:n].reshape((n,) + f.shape[1:]).astype(f.dtype) for g, f in zip(pf, fields, strict=True)]
     return j, jnp.where(found, best, jnp.inf), jnp.stack([px, py], -1), pf
 
 

@@ -127,3 +127,41 @@ def test_normals_of_a_plane(search):
     cos = np.abs(np.asarray(normals)[np.asarray(ok)] @ n)
     assert np.asarray(ok).mean() > 0.95
     assert np.median(cos) > 0.999 and cos.min() > 0.99
+
+
+def test_segmented_band_follows_parallax_and_carries_fields():
+    """Near and far structure shift by different beam counts under a translation: one band per
+    scan cannot follow both, 15-beam segments can. The matched points and fields that
+    ``band_match`` carries through its running minimum equal gathers at the returned indices."""
+    from jaxslam.registration.neighbors import band_match
+
+    n = 360
+    inc = np.pi / n
+    ang = -np.pi / 2 + inc * np.arange(n)
+    r = np.where(np.arange(n) < n // 2, 1.5, 15.0) + 0.05 * np.sin(7 * ang)
+    tgt = np.stack([r * np.cos(ang), r * np.sin(ang)], -1)
+    q = tgt + RNG.normal(0, 0.003, tgt.shape) + [0.0, 0.25]  # sideways: ~9 deg of parallax near
+    mask = np.ones(n, bool)
+    mask[200:205] = False
+    normals = RNG.normal(size=(n, 2))
+    flags = RNG.random(n) > 0.3
+    valid = np.flatnonzero(mask)
+    _, j_ref = cKDTree(tgt[valid]).query(q)
+    j_ref = valid[j_ref]
+    agree = {}
+    for seg in (0, 15):
+        s = ScanWindow(ang[0], inc, half_width=4, band=True, segment_beams=seg)
+        idx = build_index(jnp.asarray(tgt), jnp.asarray(mask), s)
+        j, d2, pts, (nrm, flg) = jax.jit(lambda qq, s=s, idx=idx: band_match(
+            idx, qq, jnp.ones(n, bool), s, (jnp.asarray(normals), jnp.asarray(flags))
+        ))(jnp.asarray(q))
+        j, d2 = np.asarray(j), np.asarray(d2)
+        found = np.isfinite(d2)
+        np.testing.assert_array_equal(np.asarray(pts)[found], tgt[j[found]])
+        np.testing.assert_array_equal(np.asarray(nrm)[found], normals[j[found]])
+        np.testing.assert_array_equal(np.asarray(flg)[found], flags[j[found]])
+        np.testing.assert_allclose(d2[found], np.sum((tgt[j[found]] - q[found]) ** 2, -1), rtol=1e-12)
+        assert np.all(mask[j[found]])
+        agree[seg] = np.mean(found & (j == j_ref))
+    assert agree[15] > 0.85, agree  # measured 0.91 (misses: the segments that straddle the step)
+    assert agree[0] < 0.5, agree  # measured 0.24: the single band loses one side of the scan
