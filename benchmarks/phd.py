@@ -165,7 +165,7 @@ def main(argv=None) -> int:
         jax.block_until_ready(run(params, sc.Z, sc.Zmask, config=c))
         comp = time.perf_counter() - tic
         ts = []
-        for _ in range(7):
+        for _ in range(21):  # median of 21 calls of the 100-scan run (timings here are noisy)
             tic = time.perf_counter()
             _, info = jax.block_until_ready(run(params, sc.Z, sc.Zmask, config=c))
             ts.append(time.perf_counter() - tic)

@@ -265,20 +265,30 @@ def gaussian_logpdf_inv(
 ) -> Float[Array, ...]:
     """log N(v; 0, S) from a precomputed S^-1 and log|S| (broadcasting over leading axes)."""
     d = v.shape[-1]
-    quad = jnp.einsum("...i,...ij,...j->...", v, Sinv, v)
+    if d == 2:  # written out: the batched einsum becomes a slow small-dot kernel on the CPU
+        v0, v1 = v[..., 0], v[..., 1]
+        quad = Sinv[..., 0, 0] * v0 * v0 + (Sinv[..., 0, 1] + Sinv[..., 1, 0]) * v0 * v1 + Sinv[..., 1, 1] * v1 * v1
+    else:
+        quad = jnp.einsum("...i,...ij,...j->...", v, Sinv, v)
     return -0.5 * (quad + logdet + d * jnp.log(2.0 * jnp.pi).astype(v.dtype))
+
+
+def _mm(a, b):
+    """``a @ b`` as a broadcast product and sum: the component updates are vmapped over the
+    mixture, and batched tiny dots are several times slower than this on the CPU."""
+    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
 
 
 def _kalman_cell(m, P, zbar, ncount, H, R):
     """Kalman update of one component with the mean of ``ncount`` measurements (noise R / n)."""
     Rn = R / jnp.maximum(ncount, 1.0)
-    PHt = P @ H.T
-    Sinv, _ = inv_logdet(symmetrize(H @ PHt + Rn))
-    K = PHt @ Sinv
-    v = zbar - H @ m
-    I_KH = jnp.eye(P.shape[-1], dtype=P.dtype) - K @ H
-    P_new = symmetrize(I_KH @ P @ I_KH.T + K @ Rn @ K.T)
-    return m + K @ v, P_new
+    PHt = _mm(P, H.T)
+    Sinv, _ = inv_logdet(symmetrize(_mm(H, PHt) + Rn))
+    K = _mm(PHt, Sinv)
+    v = zbar - jnp.sum(H * m[None, :], axis=1)
+    I_KH = jnp.eye(P.shape[-1], dtype=P.dtype) - _mm(K, H)
+    P_new = symmetrize(_mm(_mm(I_KH, P), I_KH.T) + _mm(_mm(K, Rn), K.T))
+    return m + jnp.sum(K * v[None, :], axis=1), P_new
 
 
 def finalize(

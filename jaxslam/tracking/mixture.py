@@ -55,6 +55,50 @@ def mixture_cardinality(mix: GaussianMixture) -> Float[Array, ""]:
     return jnp.sum(jnp.where(mix.mask, mix.weights, 0.0))
 
 
+def _inv2(a, b, c, d):
+    det = a * d - b * c
+    return d / det, -b / det, -c / det, a / det
+
+
+def _mm2(x, y):
+    """Product of 2x2 matrices given as (a, b, c, d) tuples of arrays (row-major)."""
+    return (
+        x[0] * y[0] + x[1] * y[2],
+        x[0] * y[1] + x[1] * y[3],
+        x[2] * y[0] + x[3] * y[2],
+        x[2] * y[1] + x[3] * y[3],
+    )
+
+
+def spd_inverse(P: Float[Array, "... n n"]) -> Float[Array, "... n n"]:
+    """Inverse of symmetric positive-definite matrices; 2x2 and 4x4 in closed form (block
+    inverse through the Schur complement), elementwise over the batch: on the CPU, batched
+    LAPACK inverses of a hundred 4x4 covariances cost more than the rest of a merge step."""
+    n = P.shape[-1]
+    if n == 2:
+        i = _inv2(P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1])
+        return jnp.stack([jnp.stack(i[:2], -1), jnp.stack(i[2:], -1)], -2)
+    if n != 4:
+        return jnp.linalg.inv(P)
+    blk = lambda r, c: (P[..., r, c], P[..., r, c + 1], P[..., r + 1, c], P[..., r + 1, c + 1])  # noqa: E731
+    A, B, C, D = blk(0, 0), blk(0, 2), blk(2, 0), blk(2, 2)
+    Ai = _inv2(*A)
+    AiB = _mm2(Ai, B)
+    CAi = _mm2(C, Ai)
+    Sc = tuple(d - e for d, e in zip(D, _mm2(C, AiB), strict=True))  # Schur complement D - C A^-1 B
+    Si = _inv2(*Sc)
+    tr = tuple(-e for e in _mm2(AiB, Si))  # -A^-1 B S^-1
+    bl = tuple(-e for e in _mm2(Si, CAi))  # -S^-1 C A^-1
+    tl = tuple(a + e for a, e in zip(Ai, _mm2(_mm2(AiB, Si), CAi), strict=True))
+    rows = [
+        [tl[0], tl[1], tr[0], tr[1]],
+        [tl[2], tl[3], tr[2], tr[3]],
+        [bl[0], bl[1], Si[0], Si[1]],
+        [bl[2], bl[3], Si[2], Si[3]],
+    ]
+    return jnp.stack([jnp.stack(r, -1) for r in rows], -2)
+
+
 def merge_cap(
     weights: Float[Array, " K"],
     means: Float[Array, "K n"],
@@ -86,7 +130,7 @@ def merge_cap(
     # merge decisions (discrete) on stop-gradient values; moments below are differentiable
     ws = jax.lax.stop_gradient(weights)
     ms = jax.lax.stop_gradient(means)
-    Pinv = jnp.linalg.inv(
+    Pinv = spd_inverse(
         jnp.where(mask[:, None, None], jax.lax.stop_gradient(covs), jnp.eye(n, dtype=dtype))
     )
     neg = jnp.asarray(-jnp.inf, dtype)
@@ -99,7 +143,8 @@ def merge_cap(
         remaining, label, count = c
         j = jnp.argmax(jnp.where(remaining, ws, neg))
         d = ms - ms[j]
-        d2 = jnp.einsum("ki,kij,kj->k", d, Pinv, d)
+        # written out: as an einsum this is a batched tiny dot, slow on the CPU in this loop
+        d2 = sum(d[:, a] * Pinv[:, a, b] * d[:, b] for a in range(n) for b in range(n))
         L = remaining & (d2 <= merge_threshold)
         return remaining & ~L, jnp.where(L, count, label), count + 1
 
@@ -167,7 +212,7 @@ def extract_states(mix: GaussianMixture, max_estimates: int, threshold: float = 
     csum = jnp.cumsum(mult_o)
     total = csum[-1]
     slots = jnp.arange(max_estimates)
-    comp = jnp.searchsorted(csum, slots, side="right")
+    comp = jnp.searchsorted(csum, slots, side="right", method="compare_all")  # tiny: no loop
     comp = jnp.clip(comp, 0, w.shape[0] - 1)
     states = mix.means[order[comp]]
     emask = slots < total
