@@ -47,7 +47,12 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
     import numpy as np
 
     from jaxslam.ekf.state import EkfParams, landmark_estimates
-    from jaxslam.pipelines.ekf_slam import default_config, monte_carlo, nees_in_band_fraction, run_simulated
+    from jaxslam.pipelines.ekf_slam import (
+        default_config,
+        monte_carlo,
+        nees_in_band_fraction,
+        run_simulated,
+    )
     from jaxslam.plot.ekf import plot_nees, plot_slam_map
     from jaxslam.sim.worlds import CloisterScenario
 
@@ -90,11 +95,11 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
 
 
 def run_utias_cli(out, *, robot: int, t_end) -> dict:
+    import jax
+
     from jaxslam.data import data_path
     from jaxslam.pipelines.ekf_datasets import run_utias
     from jaxslam.plot.ekf import plot_trajectories
-
-    import jax
 
     jax.config.update("jax_enable_x64", True)
     folder = data_path("ekf", "utias_mrclam", "MRCLAM_Dataset1")
@@ -130,11 +135,11 @@ def run_utias_cli(out, *, robot: int, t_end) -> dict:
 
 
 def run_victoria_cli(out, *, t_end) -> dict:
+    import jax
+
     from jaxslam.data import data_path
     from jaxslam.pipelines.ekf_datasets import run_victoria
     from jaxslam.plot.ekf import plot_trajectories
-
-    import jax
 
     jax.config.update("jax_enable_x64", True)
     folder = data_path("ekf", "victoria_park")
@@ -147,14 +152,10 @@ def run_victoria_cli(out, *, t_end) -> dict:
 
     r = run_victoria(folder, t_end=t_end, callback=cb)
     bar.close()
-    from jaxslam.pipelines.ekf_datasets import align_2d, _interp_xy
-
-    est_gps = _interp_xy(r.times, r.estimate, r.gps[:, 0])
-    R, t = align_2d(est_gps, r.gps[:, 1:3])
     plot_trajectories(
         out / "victoria_trajectories.png",
-        {"EKF-SLAM (aligned to GPS)": r.estimate[:, :2] @ R.T + t, "dead reckoning (aligned)": _aligned(r.odometry, r.times, r.gps)},
-        landmarks={"GPS": r.gps[:, 1:3], "trees (EKF)": r.landmark_estimates @ R.T + t},
+        {"EKF-SLAM (aligned to GPS)": r.estimate_aligned, "dead reckoning (aligned)": r.odometry_aligned},
+        landmarks={"GPS": r.gps[:, 1:3], "trees (EKF)": r.landmarks_aligned},
         title=f"Victoria Park: RMSE vs GPS {r.rmse_gps_m:.2f} m, {r.landmarks} landmarks",
     )
     return {
@@ -168,10 +169,3 @@ def run_victoria_cli(out, *, t_end) -> dict:
         "n_assoc": r.n_assoc,
         "n_rejected": r.n_rejected,
     }
-
-
-def _aligned(traj, times, gps):
-    from jaxslam.pipelines.ekf_datasets import _interp_xy, align_2d
-
-    R, t = align_2d(_interp_xy(times, traj, gps[:, 0]), gps[:, 1:3])
-    return traj[:, :2] @ R.T + t

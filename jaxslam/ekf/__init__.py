@@ -22,7 +22,14 @@ from jaxslam.ekf.models import (
     range_bearing,
     unicycle_motion,
 )
-from jaxslam.ekf.state import EkfConfig, EkfParams, EkfState, StepInfo, init_state, landmark_estimates
+from jaxslam.ekf.state import (
+    EkfConfig,
+    EkfParams,
+    EkfState,
+    StepInfo,
+    init_state,
+    landmark_estimates,
+)
 
 __all__ = [
     "AckermannGeometry",

@@ -135,15 +135,15 @@ def _gain_factors(v, Z, Zi, HP, accept, joseph: bool):
     c00, c01, c11 = C[0, 0], 0.5 * (C[0, 1] + C[1, 0]), C[1, 1]
     nz = c00 < 0
     c00_safe = jnp.where(nz, c00, -1.0)
-    l = jnp.where(nz, c01 / c00_safe, 0.0)
-    d0, d1 = c00, c11 - l * c01  # C = L diag(d) L^T, L = [[1, 0], [l, 1]]
+    ell = jnp.where(nz, c01 / c00_safe, 0.0)
+    d0, d1 = c00, c11 - ell * c01  # C = L diag(d) L^T, L = [[1, 0], [ell, 1]]
 
     def sqrt_neg(d):  # sqrt(-d) for d <= 0, with a finite gradient at 0 (rejected updates)
         ok = d < 0
         return jnp.where(ok, jnp.sqrt(jnp.where(ok, -d, 1.0)), 0.0)
 
     r0, r1 = sqrt_neg(d0), sqrt_neg(d1)
-    R = jnp.stack([jnp.stack([r0, r0 * l]), jnp.stack([jnp.zeros_like(r1), r1])])  # C = -R^T R
+    R = jnp.stack([jnp.stack([r0, r0 * ell]), jnp.stack([jnp.zeros_like(r1), r1])])  # C = -R^T R
     W = jnp.concatenate([R, (v @ A)[None]], axis=0) @ HP  # (3, n): s_0, s_1, dx
     return W[:2], W[2]
 

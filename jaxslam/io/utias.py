@@ -38,8 +38,17 @@ from pathlib import Path
 import numpy as np
 from jaxtyping import Bool, Float, Int
 
-from jaxslam.errors import ConfigError, DataFormatError, DataNotFoundError
-from jaxslam.io._text import iter_lines, read_table
+from jaxslam.errors import ConfigError, DataFormatError
+from jaxslam.io._loaders import (
+    DataFileNotFoundError,
+    check_nondecreasing,
+    freeze,
+    pack,
+    positive_int,
+    require_file,
+    row_error,
+)
+from jaxslam.io._text import read_table
 
 __all__ = [
     "DataFileNotFoundError",
@@ -54,53 +63,14 @@ __all__ = [
 ROBOT_SUBJECTS = (1, 2, 3, 4, 5)
 
 
-class DataFileNotFoundError(DataFormatError, DataNotFoundError):
-    """A data file that a loader needs is absent.
-
-    Both a :class:`~jaxslam.errors.DataFormatError` (``path`` set, ``line`` None) and a
-    :class:`~jaxslam.errors.DataNotFoundError` (hence a ``FileNotFoundError``).
-    """
-
-    def __init__(self, path: str | Path, reason: str = "file does not exist"):
-        super().__init__(path, None, reason)
-
-
 # --------------------------------------------------------------------------- helpers (host side)
-
-
-def _require_file(path: Path) -> Path:
-    if not path.is_file():
-        raise DataFileNotFoundError(path)
-    return path
-
-
-def _line_of_row(path: Path, row: int, comment: str = "#") -> int | None:
-    """1-based file line of the ``row``-th (0-based) data row that :func:`read_table` returned."""
-    for k, (i, _) in enumerate(iter_lines(path, comment)):
-        if k == row:
-            return i
-    return None
-
-
-def _row_error(path: Path, row: int, reason: str) -> DataFormatError:
-    return DataFormatError(path, _line_of_row(path, row), reason)
-
-
-def _check_nondecreasing(path: Path, t: np.ndarray, *, strict: bool = False) -> None:
-    """Raise naming the first row whose time goes back (or repeats, when ``strict``)."""
-    d = np.diff(t)
-    bad = np.nonzero(d <= 0 if strict else d < 0)[0]
-    if bad.size:
-        k = int(bad[0]) + 1
-        how = "is not after" if strict else "is before"
-        raise _row_error(path, k, f"time {t[k]!r} {how} the previous time {t[k - 1]!r}")
 
 
 def _check_integer_column(path: Path, col: np.ndarray, what: str) -> np.ndarray:
     bad = np.nonzero(col != np.round(col))[0]
     if bad.size:
         k = int(bad[0])
-        raise _row_error(path, k, f"{what} {col[k]!r} is not an integer")
+        raise row_error(path, k, f"{what} {col[k]!r} is not an integer")
     return np.round(col).astype(np.int64)
 
 
@@ -139,11 +109,6 @@ def _uniform_grid(t: np.ndarray) -> tuple[np.ndarray, float] | None:
     if not ok.all():
         return None
     return grid, h
-
-
-def _freeze(*arrays: np.ndarray) -> None:
-    for a in arrays:
-        a.setflags(write=False)
 
 
 # --------------------------------------------------------------------------------------- loader
@@ -196,30 +161,30 @@ class UtiasRobot:
 
 def _read_barcodes(path: Path) -> dict[int, int]:
     """``barcode -> subject`` from ``Barcodes.dat`` (validated)."""
-    tab = read_table(_require_file(path), 2)
+    tab = read_table(require_file(path), 2)
     subj = _check_integer_column(path, tab[:, 0], "subject")
     code = _check_integer_column(path, tab[:, 1], "barcode")
     for arr, what in ((subj, "subject"), (code, "barcode")):
         seen: set[int] = set()
         for k, v in enumerate(arr.tolist()):
             if v in seen:
-                raise _row_error(path, k, f"{what} {v} appears twice")
+                raise row_error(path, k, f"{what} {v} appears twice")
             seen.add(v)
     return {int(c): int(s) for s, c in zip(subj, code, strict=True)}
 
 
 def _read_landmarks(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Sorted landmark subjects (L,) and their ``[x, y]`` (L, 2) from ``Landmark_Groundtruth``."""
-    tab = read_table(_require_file(path), 5)
+    tab = read_table(require_file(path), 5)
     subj = _check_integer_column(path, tab[:, 0], "subject")
     order = np.argsort(subj, kind="stable")
     s_sorted = subj[order]
     dup = np.nonzero(np.diff(s_sorted) == 0)[0]
     if dup.size:
-        raise _row_error(path, int(order[dup[0] + 1]), f"subject {int(s_sorted[dup[0]])} twice")
+        raise row_error(path, int(order[dup[0] + 1]), f"subject {int(s_sorted[dup[0]])} twice")
     robots = np.nonzero(np.isin(subj, ROBOT_SUBJECTS))[0]
     if robots.size:
-        raise _row_error(path, int(robots[0]), f"subject {int(subj[robots[0]])} is a robot")
+        raise row_error(path, int(robots[0]), f"subject {int(subj[robots[0]])} is a robot")
     return s_sorted, tab[order, 1:3].copy()
 
 
@@ -248,9 +213,9 @@ def load_utias(folder: str | Path, robot: int = 1) -> UtiasRobot:
     folder = Path(folder)
     if not folder.is_dir():
         raise DataFileNotFoundError(folder, "dataset folder does not exist")
-    f_odo = _require_file(folder / f"Robot{robot}_Odometry.dat")
-    f_gt = _require_file(folder / f"Robot{robot}_Groundtruth.dat")
-    f_meas = _require_file(folder / f"Robot{robot}_Measurement.dat")
+    f_odo = require_file(folder / f"Robot{robot}_Odometry.dat")
+    f_gt = require_file(folder / f"Robot{robot}_Groundtruth.dat")
+    f_meas = require_file(folder / f"Robot{robot}_Measurement.dat")
 
     code_to_subject = _read_barcodes(folder / "Barcodes.dat")
     lm_subjects, landmarks = _read_landmarks(folder / "Landmark_Groundtruth.dat")
@@ -263,13 +228,13 @@ def load_utias(folder: str | Path, robot: int = 1) -> UtiasRobot:
     odo = read_table(f_odo, 3, min_rows=2)
     gt = read_table(f_gt, 4, min_rows=2)
     meas = read_table(f_meas, 4)
-    _check_nondecreasing(f_odo, odo[:, 0])
-    _check_nondecreasing(f_gt, gt[:, 0])
-    _check_nondecreasing(f_meas, meas[:, 0])
+    check_nondecreasing(f_odo, odo[:, 0])
+    check_nondecreasing(f_gt, gt[:, 0])
+    check_nondecreasing(f_meas, meas[:, 0])
     codes = _check_integer_column(f_meas, meas[:, 1], "barcode")
     bad = np.nonzero(meas[:, 2] <= 0)[0]
     if bad.size:
-        raise _row_error(f_meas, int(bad[0]), f"range {meas[bad[0], 2]!r} is not positive")
+        raise row_error(f_meas, int(bad[0]), f"range {meas[bad[0], 2]!r} is not positive")
 
     # Repair the 5-significant-digit time column (see the module docstring).
     g_odo, g_gt = _uniform_grid(odo[:, 0]), _uniform_grid(gt[:, 0])
@@ -301,7 +266,7 @@ def load_utias(folder: str | Path, robot: int = 1) -> UtiasRobot:
     out = np.column_stack([meas[keep, 0], index[keep].astype(np.float64), meas[keep, 2:4]])
     out = out.reshape(-1, 4)
 
-    _freeze(odo, gt, out, landmarks, lm_subjects, lm_codes)
+    freeze(odo, gt, out, landmarks, lm_subjects, lm_codes)
     return UtiasRobot(
         odometry=odo,
         groundtruth=gt,
@@ -379,22 +344,6 @@ def _interp_pose(gt: np.ndarray, t: np.ndarray) -> np.ndarray:
     )
 
 
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-        raise ConfigError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def _pack(step: np.ndarray, n_steps: int, max_obs: int) -> tuple[np.ndarray, ...]:
-    """Slot of each item in its step (items sorted by step): (slot, fits, overflow per step)."""
-    counts = np.bincount(step, minlength=n_steps) if step.size else np.zeros(n_steps, np.int64)
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    slot = np.arange(step.size) - first[step] if step.size else np.zeros(0, np.int64)
-    fits = slot < max_obs
-    overflow = np.maximum(counts - max_obs, 0).astype(np.int32)
-    return slot, fits, overflow
-
-
 def utias_sequence(
     data: UtiasRobot,
     *,
@@ -429,8 +378,8 @@ def utias_sequence(
         ConfigError: non-positive ``max_obs``/``decimate``, an empty or inverted time window, or a
             window with fewer than ``decimate + 1`` odometry rows.
     """
-    max_obs = _positive_int("max_obs", max_obs)
-    decimate = _positive_int("decimate", decimate)
+    max_obs = positive_int("max_obs", max_obs)
+    decimate = positive_int("decimate", decimate)
     odo = data.odometry
     t = odo[:, 0]
     lo = -math.inf if t_start is None else float(t_start)
@@ -463,7 +412,7 @@ def utias_sequence(
     step = np.searchsorted(ends, m[:, 0] - eps, side="left")
     order = np.argsort(step, kind="stable")
     m, step = m[order], step[order]
-    slot, fits, overflow = _pack(step, n_steps, max_obs)
+    slot, fits, overflow = pack(step, n_steps, max_obs)
 
     z = np.zeros((n_steps, max_obs, 2))
     ids = np.full((n_steps, max_obs), -1, dtype=np.int32)
@@ -475,7 +424,7 @@ def utias_sequence(
 
     truth = _interp_pose(data.groundtruth, ends)
     init = _interp_pose(data.groundtruth, starts[:1])[0]
-    _freeze(controls, z, ids, mask, overflow, ends, truth, init)
+    freeze(controls, z, ids, mask, overflow, ends, truth, init)
     return UtiasSequence(
         controls=controls,
         z=z,

@@ -34,18 +34,16 @@ import numpy as np
 from jaxtyping import Bool, Float, Int
 
 from jaxslam.errors import ConfigError
-from jaxslam.io._text import read_table
-
-# Shared host-side helpers of the EKF dataset loaders (kept in utias.py, see its docstring).
-from jaxslam.io.utias import (
+from jaxslam.io._loaders import (
     DataFileNotFoundError,
-    _check_nondecreasing,
-    _freeze,
-    _pack,
-    _positive_int,
-    _require_file,
-    _row_error,
+    check_nondecreasing,
+    freeze,
+    pack,
+    positive_int,
+    require_file,
+    row_error,
 )
+from jaxslam.io._text import read_table
 
 __all__ = [
     "VictoriaCar",
@@ -150,12 +148,12 @@ def load_victoria(folder: str | Path, car: VictoriaCar | None = None) -> Victori
             laser bearing outside ``[0, pi]``, negative diameter); the message names file and line.
     """
     root = _resolve_folder(Path(folder))
-    f_meas = _require_file(root / "measurements.dat")
-    f_inp = _require_file(root / "inputs.dat")
-    f_gps = _require_file(root / "gps.dat")
+    f_meas = require_file(root / "measurements.dat")
+    f_inp = require_file(root / "inputs.dat")
+    f_gps = require_file(root / "gps.dat")
 
     meas = read_table(f_meas, 4)
-    _check_nondecreasing(f_meas, meas[:, 0])
+    check_nondecreasing(f_meas, meas[:, 0])
     for col, ok, what in (
         (1, meas[:, 1] > 0, "range is not positive"),
         (2, (meas[:, 2] >= 0) & (meas[:, 2] <= np.pi), "laser bearing is outside [0, pi]"),
@@ -163,16 +161,16 @@ def load_victoria(folder: str | Path, car: VictoriaCar | None = None) -> Victori
     ):
         bad = np.nonzero(~ok)[0]
         if bad.size:
-            raise _row_error(f_meas, int(bad[0]), f"{what}: {meas[bad[0], col]!r}")
+            raise row_error(f_meas, int(bad[0]), f"{what}: {meas[bad[0], col]!r}")
     meas[:, 2] -= np.pi / 2
 
     inputs = read_table(f_inp, 3)
-    _check_nondecreasing(f_inp, inputs[:, 0], strict=True)
+    check_nondecreasing(f_inp, inputs[:, 0], strict=True)
     gps = read_table(f_gps, 3)
-    _check_nondecreasing(f_gps, gps[:, 0])
+    check_nondecreasing(f_gps, gps[:, 0])
 
     scan_times = np.unique(meas[:, 0])
-    _freeze(meas, inputs, gps, scan_times)
+    freeze(meas, inputs, gps, scan_times)
     return VictoriaPark(
         inputs=inputs,
         meas=meas,
@@ -252,7 +250,7 @@ def victoria_sequence(
         ConfigError: non-positive ``max_obs`` or ``max_range``, or a ``t_end`` before the first
             event.
     """
-    max_obs = _positive_int("max_obs", max_obs)
+    max_obs = positive_int("max_obs", max_obs)
     if isinstance(max_range, bool) or not isinstance(max_range, int | float | np.floating):
         raise ConfigError(f"max_range must be a number, got {max_range!r}")
     if not max_range > 0:
@@ -277,7 +275,7 @@ def victoria_sequence(
     dropped = int((~near).sum())
     m = m[near]
     step = np.searchsorted(times, m[:, 0])  # exact: every scan time is in ``times``
-    slot, fits, overflow = _pack(step, n, max_obs)
+    slot, fits, overflow = pack(step, n, max_obs)
 
     z = np.zeros((n, max_obs, 2))
     diam = np.zeros((n, max_obs))
@@ -288,7 +286,7 @@ def victoria_sequence(
     mask[s, k] = True
 
     gps = data.gps[data.gps[:, 0] <= times[-1]]
-    _freeze(controls, z, diam, mask, overflow, has_scan, times)
+    freeze(controls, z, diam, mask, overflow, has_scan, times)
     return VictoriaSequence(
         controls=controls,
         z=z,

@@ -8,6 +8,7 @@ to one scan), and metrics against Vicon / GPS.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.ekf.filter import Measurements, run
-from jaxslam.ekf.models import AckermannGeometry, unicycle_motion
+from jaxslam.ekf.models import AckermannGeometry, ackermann_motion, unicycle_motion
 from jaxslam.ekf.state import EkfConfig, EkfParams, EkfState, init_state
 
 __all__ = [
@@ -233,6 +234,8 @@ class VictoriaResult:
             (the filter's frame starts at the origin; GPS is a rough reference with drop-outs).
         odometry_rmse_gps_m: the same for dead reckoning with the car model.
         landmarks: landmarks in the final map; overflow: new landmarks refused by capacity.
+        estimate_aligned, odometry_aligned, landmarks_aligned: (N, 2) positions moved into the GPS
+            frame by the alignments that the two RMSE figures use.
     """
 
     steps: int
@@ -249,6 +252,9 @@ class VictoriaResult:
     gps: np.ndarray
     landmark_estimates: np.ndarray
     final_state: EkfState
+    estimate_aligned: np.ndarray
+    odometry_aligned: np.ndarray
+    landmarks_aligned: np.ndarray
 
 
 def _interp_xy(times, xy, t):
@@ -286,36 +292,40 @@ def run_victoria(
                            chunk=chunk, callback=callback)
     odo = np.asarray(_car_dead_reckoning(jnp.asarray(seq.controls), geom))
     gps = np.asarray(seq.gps)
-    est_at_gps = _interp_xy(seq.times, np.asarray(info.pose), gps[:, 0])
+    est = np.asarray(info.pose)
+    est_at_gps = _interp_xy(seq.times, est, gps[:, 0])
     odo_at_gps = _interp_xy(seq.times, odo, gps[:, 0])
+    R_e, t_e = align_2d(est_at_gps, gps[:, 1:3])
+    R_o, t_o = align_2d(odo_at_gps, gps[:, 1:3])
     mask = np.asarray(st.mask)
+    lms = np.asarray(st.x[3:]).reshape(capacity, 2)[mask]
     return VictoriaResult(
         steps=int(seq.controls.shape[0]),
         landmarks=int(mask.sum()),
         overflow=int(info.n_overflow.sum()),
         n_assoc=int(info.n_assoc.sum()),
         n_rejected=int(info.n_rejected.sum()),
-        rmse_gps_m=ate_rmse(est_at_gps, gps[:, 1:3], align=True),
-        odometry_rmse_gps_m=ate_rmse(odo_at_gps, gps[:, 1:3], align=True),
+        rmse_gps_m=ate_rmse(est_at_gps @ R_e.T + t_e, gps[:, 1:3]),
+        odometry_rmse_gps_m=ate_rmse(odo_at_gps @ R_o.T + t_o, gps[:, 1:3]),
         duration_s=float(seq.times[-1] - seq.times[0]),
-        estimate=np.asarray(info.pose),
+        estimate=est,
         odometry=odo,
         times=np.asarray(seq.times),
         gps=gps,
-        landmark_estimates=np.asarray(st.x[3:]).reshape(capacity, 2)[mask],
+        landmark_estimates=lms,
         final_state=st,
+        estimate_aligned=est[:, :2] @ R_e.T + t_e,
+        odometry_aligned=odo[:, :2] @ R_o.T + t_o,
+        landmarks_aligned=lms @ R_e.T + t_e,
     )
 
 
+@functools.partial(jax.jit, static_argnames=("geom",))
 def _car_dead_reckoning(controls, geom: AckermannGeometry):
-    from jaxslam.ekf.models import ackermann_motion
+    """Car-model dead reckoning from the origin (jitted once per geometry)."""
 
-    @jax.jit
-    def go(c):
-        def body(p, u):
-            p = ackermann_motion(p, u, jnp.zeros(2, p.dtype), geom)
-            return p, p
+    def body(p, u):
+        p = ackermann_motion(p, u, jnp.zeros(2, p.dtype), geom)
+        return p, p
 
-        return jax.lax.scan(body, jnp.zeros(3, c.dtype), c)[1]
-
-    return go(controls)
+    return jax.lax.scan(body, jnp.zeros(3, controls.dtype), controls)[1]

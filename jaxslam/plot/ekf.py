@@ -53,7 +53,7 @@ def plot_slam_map(
     ax.scatter(true_landmarks[:, 0], true_landmarks[:, 1], marker="+", s=60, color="tab:blue", label="true landmarks")
     lm = est_landmarks[mask]
     ax.scatter(lm[:, 0], lm[:, 1], marker=".", s=20, color="tab:red", label="estimated landmarks")
-    for m, c in zip(lm, est_landmark_covs[mask]):
+    for m, c in zip(lm, est_landmark_covs[mask], strict=True):
         ax.add_patch(sigma_ellipse(m, c, 3.0, color="tab:red", lw=0.8))
     _robot_triangle(ax, true_traj[-1], "tab:blue")
     _robot_triangle(ax, est_traj[-1], "tab:red")

@@ -30,12 +30,12 @@ import jaxlie
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
 from jaxslam.registration.neighbors import (
-    band_match,
     BruteForce,
     NeighborIndex,
     ScanWindow,
     SearchConfig,
     VoxelHash,
+    band_match,
     build_index,
     nearest,
 )

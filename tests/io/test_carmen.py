@@ -10,9 +10,8 @@ from jaxslam.io.carmen import beam_angles, read_carmen, scans_to_points
 
 
 def _line(n, r=1.0, pose=(1.0, 2.0, 0.5)):
-    return "FLASER %d %s %g %g %g %g %g %g 12.5 host 12.5\n" % (
-        (n, " ".join([str(r)] * n)) + tuple(pose) + tuple(pose)
-    )
+    vals = " ".join(f"{v:g}" for v in tuple(pose) + tuple(pose))
+    return f"FLASER {n} {' '.join([str(r)] * n)} {vals} 12.5 host 12.5\n"
 
 
 def test_read_small_log(tmp_path):
