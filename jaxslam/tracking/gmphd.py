@@ -311,8 +311,13 @@ def finalize(
         (posterior mixture, pruned survivors left out of merging, merged components capped).
     """
     C1, J = logw.shape
-    w = jnp.exp(logw).reshape(-1)
-    keep = (w > config.prune_threshold) & jnp.broadcast_to(pred.mask[None], (C1, J)).reshape(-1)
+    logw = logw.reshape(-1)
+    # prune in the log domain; only the Kc survivors that enter merging are exponentiated
+    if config.prune_threshold > 0:
+        above = logw > jnp.log(jnp.asarray(config.prune_threshold, logw.dtype))
+    else:
+        above = jnp.exp(logw) > 0
+    keep = above & jnp.broadcast_to(pred.mask[None], (C1, J)).reshape(-1)
     Kc = min(config.merge_capacity, C1 * J)
     # compaction in index order (O(N); top_k over ~10^4 candidates is slow on the CPU). The merge
     # picks components by weight, so the order does not change the result.
@@ -324,8 +329,8 @@ def finalize(
     row, comp = idx // J, idx % J
     m0, P0 = pred.means[comp], pred.covs[comp]
     c = jnp.maximum(row - 1, 0)
-    zbar = cell_zbar[c] if cell_zbar.shape[0] > 0 else jnp.zeros((Kc, params.H.shape[0]), w.dtype)
-    nc = cell_n[c] if cell_n.shape[0] > 0 else jnp.ones((Kc,), w.dtype)
+    zbar = cell_zbar[c] if cell_zbar.shape[0] > 0 else jnp.zeros((Kc, params.H.shape[0]), logw.dtype)
+    nc = cell_n[c] if cell_n.shape[0] > 0 else jnp.ones((Kc,), logw.dtype)
     m1, P1 = jax.vmap(_kalman_cell, in_axes=(0, 0, 0, 0, None, None))(
         m0, P0, zbar, nc, params.H, params.R
     )
@@ -333,7 +338,7 @@ def finalize(
     means = jnp.where(det, m1, m0)
     covs = jnp.where(det[:, :, None], P1, P0)
     mix, capped = merge_cap(
-        w[idx],
+        jnp.where(kmask, jnp.exp(logw[idx]), 0.0),
         means,
         covs,
         kmask,
