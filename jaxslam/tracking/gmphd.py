@@ -319,14 +319,21 @@ def finalize(
         above = jnp.exp(logw) > 0
     keep = above & jnp.broadcast_to(pred.mask[None], (C1, J)).reshape(-1)
     Kc = min(config.merge_capacity, C1 * J)
-    # compaction in index order (O(N); top_k over ~10^4 candidates is slow on the CPU). The merge
-    # picks components by weight, so the order does not change the result.
-    csum = jax.lax.associative_scan(jnp.add, keep.astype(jnp.int32))
-    idx = jnp.searchsorted(csum, jnp.arange(1, Kc + 1, dtype=jnp.int32), side="left")
-    kmask = jnp.arange(Kc) < csum[-1]
-    idx = jnp.where(kmask, idx, 0)
-    prune_overflow = jnp.maximum(csum[-1] - Kc, 0)
-    row, comp = idx // J, idx % J
+    # compaction in index order (top_k over ~10^4 candidates is slow on the CPU; the merge picks
+    # components by weight, so the order does not change the result), in two loop-free levels
+    # over the (1 + C, J) layout: the row of output slot k from the running row totals, then its
+    # column from the running count within that row
+    rc = jnp.cumsum(keep.reshape(C1, J).astype(jnp.int32), axis=1)  # (C1, J)
+    rcs = jnp.cumsum(rc[:, -1])  # (C1,) survivors up to and including each row
+    total = rcs[-1]
+    slots = jnp.arange(Kc, dtype=jnp.int32)
+    row = jnp.minimum(jnp.sum(rcs[None, :] <= slots[:, None], axis=1), C1 - 1).astype(jnp.int32)
+    pos = slots - jnp.where(row > 0, rcs[jnp.maximum(row - 1, 0)], 0)  # rank within its row
+    comp = jnp.minimum(jnp.sum(rc[row] <= pos[:, None], axis=1), J - 1).astype(jnp.int32)
+    kmask = slots < total
+    row, comp = jnp.where(kmask, row, 0), jnp.where(kmask, comp, 0)
+    idx = row * J + comp
+    prune_overflow = jnp.maximum(total - Kc, 0)
     m0, P0 = pred.means[comp], pred.covs[comp]
     c = jnp.maximum(row - 1, 0)
     zbar = cell_zbar[c] if cell_zbar.shape[0] > 0 else jnp.zeros((Kc, params.H.shape[0]), logw.dtype)
