@@ -274,9 +274,10 @@ def gaussian_logpdf_inv(
 
 
 def _mm(a, b):
-    """``a @ b`` as a broadcast product and sum: the component updates are vmapped over the
-    mixture, and batched tiny dots are several times slower than this on the CPU."""
-    return jnp.sum(a[:, :, None] * b[None, :, :], axis=1)
+    """``a @ b`` for small static shapes as a sum of broadcast products (pure elementwise): the
+    component updates are vmapped over the mixture, where batched tiny dots, and reductions
+    over a length-4 axis, are several times slower on the CPU."""
+    return sum(a[:, k : k + 1] * b[k : k + 1, :] for k in range(a.shape[1]))
 
 
 def _kalman_cell(m, P, zbar, ncount, H, R):
@@ -285,10 +286,10 @@ def _kalman_cell(m, P, zbar, ncount, H, R):
     PHt = _mm(P, H.T)
     Sinv, _ = inv_logdet(symmetrize(_mm(H, PHt) + Rn))
     K = _mm(PHt, Sinv)
-    v = zbar - jnp.sum(H * m[None, :], axis=1)
+    v = zbar - _mm(H, m[:, None])[:, 0]
     I_KH = jnp.eye(P.shape[-1], dtype=P.dtype) - _mm(K, H)
     P_new = symmetrize(_mm(_mm(I_KH, P), I_KH.T) + _mm(_mm(K, Rn), K.T))
-    return m + jnp.sum(K * v[None, :], axis=1), P_new
+    return m + _mm(K, v[:, None])[:, 0], P_new
 
 
 def finalize(
