@@ -239,9 +239,11 @@ def update(
         stats: (nis, nll, n_assoc, n_rejected) sums over the step.
     """
     S = params.S.astype(state.x.dtype)
+    dt = state.x.dtype
+    indexed = config.association == "indexed"
 
-    def one(x, P, y, mid, ok):
-        if config.association == "indexed":
+    def one(x, P, acc, y, mid, ok):
+        if indexed:
             slot, found = mid, state.mask[mid]
             is_new = ok & ~found
             (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
@@ -258,23 +260,25 @@ def update(
             (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
             # an ambiguous measurement (gate < d2 <= new threshold) counts as rejected; a new one does not
             st = (st[0], st[1], st[2], jnp.where(is_new, 0, st[3]))
-        return (x, P), (*st, is_new)
+        # the step's sums ride in the carry as one (4,) vector: one small kernel per update
+        # instead of four per-measurement outputs (the per-update kernel count is what costs on
+        # the CPU)
+        acc = acc + jnp.stack([st[0], st[1], st[2].astype(dt), st[3].astype(dt)])
+        return (x, P, acc), (None if indexed else is_new)
 
     def body(carry, m):
-        x, P = carry
+        x, P, acc = carry
         y, mid, ok = m
         if not config.sparse_steps:
-            return one(x, P, y, mid, ok)
+            return one(x, P, acc, y, mid, ok)
 
-        def skip(x, P, y, mid, ok):
-            z = jnp.zeros((), x.dtype)
-            i0 = jnp.zeros((), jnp.int32)
-            return (x, P), (z, z, i0, i0, jnp.zeros((), bool))
+        def skip(x, P, acc, y, mid, ok):
+            return (x, P, acc), (None if indexed else jnp.zeros((), bool))
 
-        return lax.cond(ok, one, skip, x, P, y, mid, ok)
+        return lax.cond(ok, one, skip, x, P, acc, y, mid, ok)
 
     K = meas.z.shape[0]
-    if config.association == "indexed":
+    if indexed:
         if K != state.mask.shape[0]:
             raise ConfigError(
                 f"association='indexed' needs one measurement row per landmark slot: K={K}, capacity={state.mask.shape[0]}"
@@ -282,10 +286,15 @@ def update(
         ids = jnp.arange(K, dtype=jnp.int32)  # row k is landmark k: a loop index, never batched
     else:
         ids = meas.ids
-    (x, P), (nis, nll, n_assoc, n_rej, new) = lax.scan(
-        body, (state.x, state.P), (meas.z.astype(state.x.dtype), ids, meas.mask), unroll=config.unroll
+    (x, P, acc), new = lax.scan(
+        body,
+        (state.x, state.P, jnp.zeros(4, dt)),
+        (meas.z.astype(dt), ids, meas.mask),
+        unroll=config.unroll,
     )
-    stats = (jnp.sum(nis), jnp.sum(nll), jnp.sum(n_assoc).astype(jnp.int32), jnp.sum(n_rej).astype(jnp.int32))
+    if indexed:  # row k is new when measured and its slot is still empty
+        new = meas.mask & ~state.mask
+    stats = (acc[0], acc[1], jnp.round(acc[2]).astype(jnp.int32), jnp.round(acc[3]).astype(jnp.int32))
     return state._replace(x=x, P=P), new, stats
 
 
