@@ -413,9 +413,17 @@ def _gn_step(p, q, n, w, dim, eps):
     k = J.shape[-1]
     cols = [J[:, a] for a in range(k)]
     wc = [w * c for c in cols]
-    ent = {(a, b): jnp.sum(wc[a] * cols[b]) for a in range(k) for b in range(a, k)}
+    pairs = [(a, b) for a in range(k) for b in range(a, k)]
+    terms = tuple(wc[a] * cols[b] for a, b in pairs) + tuple(c * r for c in wc)
+    # one variadic reduction: its fused loop computes the correspondences of a point once for
+    # all the sums (separate sums each recompute the band search's select chain on the CPU)
+    zero = jnp.zeros((), w.dtype)
+    sums = jax.lax.reduce(
+        terms, (zero,) * len(terms), lambda xs, ys: tuple(a + b for a, b in zip(xs, ys, strict=True)), (0,)
+    )
+    ent = dict(zip(pairs, sums[: len(pairs)], strict=True))
     H = jnp.stack([jnp.stack([ent[min(a, b), max(a, b)] for b in range(k)]) for a in range(k)])
-    g = jnp.stack([jnp.sum(c * r) for c in wc])
+    g = jnp.stack(sums[len(pairs) :])
     k = H.shape[0]
     scale = jnp.trace(H) / k
     ok_scale = scale > 0

@@ -287,7 +287,7 @@ def _band_shift(q, qmask, search: ScanWindow, base=0, limit=None):
     x, y = q[:, 0], q[:, 1]
     ok = qmask & ((x * x + y * y) > 0)
     bearing = jnp.arctan2(jnp.where(ok, y, 0.0), jnp.where(ok, x, 1.0))
-    off = (bearing - search.angle_min) / search.angle_increment - (base + jnp.arange(n)).astype(q.dtype)
+    off = (bearing - search.angle_min) / search.angle_increment - (base + jnp.arange(n, dtype=jnp.int32)).astype(q.dtype)
     # robust centre of the offsets without a sort (slow on XLA:CPU): mean, then twice the mean
     # of the offsets within half_width of it
     wok = ok.astype(q.dtype)
