@@ -29,10 +29,11 @@ import hashlib
 from collections import OrderedDict
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
-__all__ = ["sparse_solve", "available_backends", "assemble_csc", "clear_cache"]
+__all__ = ["sparse_solve", "dense_solve", "available_backends", "assemble_csc", "clear_cache"]
 
 try:  # pragma: no cover - depends on the environment
     import qdldl as _qdldl
@@ -134,6 +135,27 @@ def _solve_one(backend, idx_list, blocks_list, diag, rhs, n):
     return x
 
 
+DENSE_MAX_UNKNOWNS = 128  # "auto" solves systems up to this size densely inside XLA
+
+
+def dense_solve(idx_list, blocks_list, diag, rhs):
+    """The same system as :func:`sparse_solve`, assembled densely and Cholesky-solved in XLA.
+
+    For small graphs (a few hundred unknowns) the host round trip of the sparse path costs more
+    than the factorisation itself: GTSAM solves the toy graphs in microseconds, and a
+    ``pure_callback`` per iteration alone is several times that. NaN when not positive definite.
+    """
+    n = rhs.shape[-1]
+    H = jnp.zeros((n, n), rhs.dtype)
+    for idx, blk in zip(idx_list, blocks_list, strict=True):
+        if idx.shape[0] == 0:
+            continue
+        H = H.at[idx[:, :, None], idx[:, None, :]].add(blk.astype(rhs.dtype))
+    H = H + jnp.diag(diag.astype(rhs.dtype))
+    L = jnp.linalg.cholesky(H)
+    return jax.scipy.linalg.cho_solve((L, True), rhs)
+
+
 def sparse_solve(idx_list, blocks_list, diag, rhs, *, backend: str = "auto"):
     """Solve ``(sum of scattered symmetric blocks + diag(diag)) x = rhs`` (jit/vmap-safe).
 
@@ -143,11 +165,14 @@ def sparse_solve(idx_list, blocks_list, diag, rhs, *, backend: str = "auto"):
         blocks_list: per factor type, (F, m, m) symmetric blocks (only the upper triangle is used).
         diag: (n,) added to the diagonal (damping; 1 for padded variables).
         rhs: (n,) right-hand side.
-        backend: ``"qdldl"``, ``"splu"`` or ``"auto"`` (qdldl when installed).
+        backend: ``"qdldl"``, ``"splu"``, ``"dense"`` (in XLA, see :func:`dense_solve`) or
+            ``"auto"`` (dense up to ``DENSE_MAX_UNKNOWNS`` unknowns, else qdldl when installed).
 
     Returns:
         (n,) solution in ``rhs.dtype``; all NaN when the matrix could not be factorised.
     """
+    if backend == "dense" or (backend == "auto" and rhs.shape[-1] <= DENSE_MAX_UNKNOWNS):
+        return dense_solve(idx_list, blocks_list, diag, rhs)
     if backend == "auto":
         backend = available_backends()[0]
     if backend not in available_backends():

@@ -63,7 +63,8 @@ class SolverConfig:
         kernel: robust kernel of the factors flagged ``robust`` (loop closures): one of
             ``none huber cauchy gm dcs`` (:mod:`jaxslam.posegraph.robust`).
         kernel_k: kernel parameter (whitened units; for ``dcs`` it is Phi).
-        linear_solver: ``"auto"``, ``"qdldl"`` or ``"splu"``.
+        linear_solver: ``"auto"`` (dense in XLA for small graphs, else qdldl), ``"qdldl"``,
+            ``"splu"`` or ``"dense"``.
     """
 
     method: str = "lm"
@@ -94,7 +95,7 @@ class SolverConfig:
             raise ConfigError("damping must be 'identity' or 'diagonal'")
         if self.lambda_factor <= 1 or self.lambda_init < 0 or self.lambda_max <= 0:
             raise ConfigError("need lambda_factor > 1, lambda_init >= 0, lambda_max > 0")
-        if self.linear_solver not in ("auto", *available_backends()):
+        if self.linear_solver not in ("auto", "dense", *available_backends()):
             raise ConfigError(
                 f"linear_solver {self.linear_solver!r} unavailable; have {available_backends()}"
             )

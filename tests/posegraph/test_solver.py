@@ -282,11 +282,11 @@ def test_robust_graph_error_matches_gtsam(data_file):
         np.testing.assert_allclose(ours, gtsam_error(g, None, kernel, k), rtol=1e-10)
 
 
-@pytest.mark.parametrize("backend", ["qdldl", "splu"])
+@pytest.mark.parametrize("backend", ["qdldl", "splu", "dense", "auto"])
 def test_sparse_solve_matches_dense(backend):
     from jaxslam.posegraph.linsolve import assemble_csc, available_backends, sparse_solve
 
-    if backend not in available_backends():
+    if backend not in (*available_backends(), "dense", "auto"):
         pytest.skip(f"{backend} not installed")
     rng = np.random.default_rng(0)
     n, F_, m = 30, 40, 6
