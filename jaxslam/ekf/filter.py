@@ -78,32 +78,27 @@ def _inv2(Z):
     return jnp.stack([jnp.stack([Z[1, 1], -Z[0, 1]]), jnp.stack([-Z[1, 0], Z[0, 0]])]) / det, det
 
 
-def _landmark_jacobians(x, slot):
-    """(index of the landmark in x, h, dh/dpose, dh/dlm) for the landmark in ``slot``."""
+def _innovation(x, P, slot, y, S):
+    """Innovation of measurement ``y`` of the landmark in ``slot``: (v, Z, Zi, det, HP).
+
+    ``H P`` (2, n) comes from the 5 rows of P that H touches, as broadcast products (one fused
+    elementwise kernel on the CPU instead of two batched dots under ``vmap``).
+    """
+    n = x.shape[0]
     i = (3 + 2 * slot).astype(jnp.int32)
+    zero = jnp.zeros((), jnp.int32)
     pl = lax.dynamic_slice(x, (i,), (2,))
     h, Hr, Hl = observation_jacobians(x[:3], pl)
-    return i, h, Hr, Hl
-
-
-def _hp(P, Hr, Hl, i):
-    """``H P`` (2, n) from the 5 rows of P that H touches, as broadcast products (one fused
-    elementwise kernel on the CPU instead of two batched dots under ``vmap``)."""
-    n = P.shape[0]
-    Pl = lax.dynamic_slice(P, (i, jnp.zeros((), jnp.int32)), (2, n))
-    return (
+    Pl = lax.dynamic_slice(P, (i, zero), (2, n))
+    HP = (
         Hr[:, 0:1] * P[0][None]
         + Hr[:, 1:2] * P[1][None]
         + Hr[:, 2:3] * P[2][None]
         + Hl[:, 0:1] * Pl[0][None]
         + Hl[:, 1:2] * Pl[1][None]
     )
-
-
-def _innovation_from_hp(HP, Hr, Hl, i, h, y, S):
-    """(v, Z, Zi, det) of measurement ``y`` given ``H P``."""
     HPr = HP[:, :3]
-    HPl = lax.dynamic_slice(HP, (jnp.zeros((), jnp.int32), i), (2, 2))
+    HPl = lax.dynamic_slice(HP, (zero, i), (2, 2))
     E = (
         HPr[:, None, 0] * Hr[None, :, 0]
         + HPr[:, None, 1] * Hr[None, :, 1]
@@ -115,47 +110,7 @@ def _innovation_from_hp(HP, Hr, Hl, i, h, y, S):
     v = y - h
     v = v.at[1].set(wrap_angle(v[1]))
     Zi, det = _inv2(Z)
-    return v, Z, Zi, det
-
-
-def _innovation(x, P, slot, y, S):
-    """Innovation of measurement ``y`` of the landmark in ``slot``: (v, Z, Zi, det, HP)."""
-    i, h, Hr, Hl = _landmark_jacobians(x, slot)
-    HP = _hp(P, Hr, Hl, i)
-    v, Z, Zi, det = _innovation_from_hp(HP, Hr, Hl, i, h, y, S)
     return v, Z, Zi, det, HP
-
-
-def _gain_factors(v, Z, Zi, HP, accept, joseph: bool):
-    """``(s, dx)`` of one gated update given ``HP = H P`` (2, n): the state moves by ``dx`` and the
-    covariance by ``-s^T s`` (see :func:`_apply_update`)."""
-    A = jnp.where(accept, Zi, jnp.zeros_like(Zi))
-    AZA = A @ Z @ A
-    C = AZA - 2.0 * A if joseph else -AZA
-    c00, c01, c11 = C[0, 0], 0.5 * (C[0, 1] + C[1, 0]), C[1, 1]
-    nz = c00 < 0
-    c00_safe = jnp.where(nz, c00, -1.0)
-    ell = jnp.where(nz, c01 / c00_safe, 0.0)
-    d0, d1 = c00, c11 - ell * c01  # C = L diag(d) L^T, L = [[1, 0], [ell, 1]]
-
-    def sqrt_neg(d):  # sqrt(-d) for d <= 0, with a finite gradient at 0 (rejected updates)
-        ok = d < 0
-        return jnp.where(ok, jnp.sqrt(jnp.where(ok, -d, 1.0)), 0.0)
-
-    r0, r1 = sqrt_neg(d0), sqrt_neg(d1)
-    R = jnp.stack([jnp.stack([r0, r0 * ell]), jnp.stack([jnp.zeros_like(r1), r1])])  # C = -R^T R
-    W = jnp.concatenate([R, (v @ A)[None]], axis=0) @ HP  # (3, n): s_0, s_1, dx
-    return W[:2], W[2]
-
-
-def _downdate(P, factors):
-    """``P - sum_s s^T s`` over the (2, n) factors, in one elementwise pass (exactly symmetric)."""
-    acc = None
-    for s in factors:
-        for r in (s[0], s[1]):
-            t = r[:, None] * r[None, :]
-            acc = t if acc is None else acc + t
-    return P - acc
 
 
 def _apply_update(x, P, v, Z, Zi, HP, accept, joseph: bool):
@@ -175,8 +130,24 @@ def _apply_update(x, P, v, Z, Zi, HP, accept, joseph: bool):
     recompute it per element of P; batched ``(n,2)@(2,n)`` dots are 4-5x slower than the broadcast
     form); measured 142 + 89 us per update of 32 vmapped runs before, under 30 us after.
     """
-    s, dx = _gain_factors(v, Z, Zi, HP, accept, joseph)
-    return x + dx, _downdate(P, [s])
+    A = jnp.where(accept, Zi, jnp.zeros_like(Zi))
+    AZA = A @ Z @ A
+    C = AZA - 2.0 * A if joseph else -AZA
+    c00, c01, c11 = C[0, 0], 0.5 * (C[0, 1] + C[1, 0]), C[1, 1]
+    nz = c00 < 0
+    c00_safe = jnp.where(nz, c00, -1.0)
+    ell = jnp.where(nz, c01 / c00_safe, 0.0)
+    d0, d1 = c00, c11 - ell * c01  # C = L diag(d) L^T, L = [[1, 0], [ell, 1]]
+
+    def sqrt_neg(d):  # sqrt(-d) for d <= 0, with a finite gradient at 0 (rejected updates)
+        ok = d < 0
+        return jnp.where(ok, jnp.sqrt(jnp.where(ok, -d, 1.0)), 0.0)
+
+    r0, r1 = sqrt_neg(d0), sqrt_neg(d1)
+    R = jnp.stack([jnp.stack([r0, r0 * ell]), jnp.stack([jnp.zeros_like(r1), r1])])  # C = -R^T R
+    W = jnp.concatenate([R, (v @ A)[None]], axis=0) @ HP  # (3, n): s_0, s_1, dx
+    s0, s1 = W[0], W[1]
+    return x + W[2], P - (s0[:, None] * s0[None, :] + s1[:, None] * s1[None, :])
 
 
 def _update_one(carry, meas, params: EkfParams, config: EkfConfig, slot, found):
