@@ -6,7 +6,7 @@ from pathlib import Path
 
 import matplotlib
 
-import jaxslam.plot  # noqa: F401  (selects Agg without a display)
+from jaxslam.plot import save_figure  # (importing jaxslam.plot selects Agg without a display)
 
 matplotlib.use(matplotlib.get_backend())
 import matplotlib.pyplot as plt  # noqa: E402
@@ -64,10 +64,7 @@ def plot_slam_map(
     ax.set_title(title + " (ellipses: 3 sigma)")
     ax.legend(loc="center", fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_nees(path: str | Path, avg_nees: np.ndarray, band: tuple[float, float], n_runs: int,
@@ -83,10 +80,7 @@ def plot_nees(path: str | Path, avg_nees: np.ndarray, band: tuple[float, float],
     ax.set_title(f"NEES consistency: {100 * fraction:.0f} % of steps inside the band")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_trajectories(path: str | Path, trajectories: dict[str, np.ndarray], *, landmarks: dict | None = None,
@@ -108,7 +102,4 @@ def plot_trajectories(path: str | Path, trajectories: dict[str, np.ndarray], *, 
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-import jaxslam.plot  # noqa: F401  (selects Agg without a display)
+from jaxslam.plot import save_figure  # (importing jaxslam.plot selects Agg without a display)
 
 __all__ = ["plot_scans", "plot_calibration", "plot_world"]
 
@@ -35,11 +35,7 @@ def plot_scans(
     ax2.plot(np.asarray(arrays["count"]), ".-")
     ax2.set_xlabel("scan")
     ax2.set_ylabel("points per revolution")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_calibration(report: dict, path: str | Path) -> Path:
@@ -80,11 +76,7 @@ def plot_calibration(report: dict, path: str | Path) -> Path:
     axs[2].set_xlabel("point")
     axs[2].set_ylabel("angle error [deg]")
     axs[2].set_title(f"bias {report['overall']['angle_bias_deg']:.3f} deg")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_sets(report: dict, path: str | Path) -> Path:
@@ -103,11 +95,7 @@ def plot_sets(report: dict, path: str | Path) -> Path:
         + ", ".join(f"{s:.1f}" for s in report["overall"]["mean_step_mm"])
         + " mm"
     )
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_world(
@@ -130,8 +118,4 @@ def plot_world(
         ax.scatter(x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1], s=2, c="b")
     ax.set_aspect("equal")
     ax.set_title("emulated world")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)

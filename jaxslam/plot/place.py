@@ -10,15 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from jaxslam.plot import save_figure  # noqa: E402
+
 __all__ = ["plot_pr", "plot_roc", "plot_descriptor", "plot_loops", "save"]
 
 
 def save(fig, path: str | Path) -> Path:
-    """Save a figure (150 dpi) and close it."""
-    path = Path(path)
-    fig.savefig(path, dpi=150, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    """Save a figure (150 dpi, tight bounding box) and close it."""
+    return save_figure(fig, path, dpi=150, tight_layout=False, bbox_inches="tight")
 
 
 def plot_pr(curves: dict, ax=None, title: str = "Precision-recall"):

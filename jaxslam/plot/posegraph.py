@@ -7,6 +7,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from jaxslam.plot import save_figure
+
 __all__ = ["plot_before_after"]
 
 
@@ -59,9 +61,8 @@ def plot_before_after(
         ax.set_ylabel("m")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     if path is not None:
-        fig.savefig(path, dpi=dpi)
-        plt.close(fig)
+        save_figure(fig, path, dpi=dpi)
         return None
+    fig.tight_layout()
     return fig

@@ -7,6 +7,8 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from jaxslam.plot import save_figure
+
 __all__ = ["plot_overlay", "plot_trajectory"]
 
 
@@ -38,11 +40,7 @@ def plot_overlay(
     axes[0].set_ylabel("y [m]")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_trajectory(
@@ -60,8 +58,4 @@ def plot_trajectory(
     ax.legend()
     if title:
         ax.set_title(title)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import matplotlib.pyplot as plt
 import numpy as np
 
-import jaxslam.plot  # noqa: F401  (selects Agg without a display)
+from jaxslam.plot import save_figure  # (importing jaxslam.plot selects Agg without a display)
 
 __all__ = ["plot_tracks", "plot_metrics"]
 
@@ -37,10 +35,7 @@ def plot_tracks(path, Z, Zmask, truth, truth_mask, estimates, estimate_mask, tit
     ax.set_aspect("equal", adjustable="box")
     ax.set_title(title)
     ax.legend(loc="best", fontsize=7, markerscale=2)
-    fig.tight_layout()
-    fig.savefig(Path(path), dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_metrics(path, curves: dict, n_true=None, title="", ospa_label="OSPA (m)"):
@@ -63,7 +58,4 @@ def plot_metrics(path, curves: dict, n_true=None, title="", ospa_label="OSPA (m)
     a1.set_title(title)
     a1.legend(fontsize=8)
     a2.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(Path(path), dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=110)
