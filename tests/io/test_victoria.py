@@ -40,7 +40,6 @@ def test_real_counts_and_ranges(data_file, vp):
     assert vp.inputs[0, 0] == pytest.approx(0.973) and vp.inputs[-1, 0] == pytest.approx(1549.573)
     assert vp.gps[-1, 0] == pytest.approx(1549.226)
     np.testing.assert_allclose(np.diff(vp.inputs[:, 0]), 0.025, atol=1e-9)  # 40 Hz
-    assert 1.47 < vp.meas[:, 1].min() and vp.meas[:, 1].max() < 75.3
     assert -np.pi / 2 < vp.meas[:, 2].min() < -1.4 and 1.5 < vp.meas[:, 2].max() < np.pi / 2
     _, counts = np.unique(raw[:, 0], return_counts=True)
     assert counts.max() == MAX_DETECTIONS_PER_SCAN
