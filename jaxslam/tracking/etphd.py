@@ -38,9 +38,9 @@ from jaxslam.tracking.gmphd import (
     _log_kappa,
     finalize,
     gaussian_logpdf_inv,
-    init,
     inv_logdet,
     predict,
+    scan_filter,
 )
 from jaxslam.tracking.mixture import GaussianMixture
 from jaxslam.tracking.partition import PartitionConfig, Partitions, distance_partitions
@@ -253,9 +253,4 @@ def run(
     config: ETPHDConfig = ETPHDConfig(),
 ) -> tuple[GaussianMixture, PHDInfo]:
     """Filter a whole sequence (``lax.scan``) from an empty prior; returns (final, stacked info)."""
-    state = init(params, config)
-
-    def body(s, zs):
-        return step(s, zs[0], zs[1], params, config)
-
-    return jax.lax.scan(body, state, (Z, Zmask))
+    return scan_filter(step, params, Z, Zmask, config)

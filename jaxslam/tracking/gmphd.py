@@ -447,9 +447,14 @@ def run(
     Returns:
         (final posterior, PHDInfo stacked over the T scans).
     """
-    state = init(params, config)
+    return scan_filter(step, params, Z, Zmask, config)
+
+
+def scan_filter(step_fn, params: PHDParams, Z, Zmask, config):
+    """``lax.scan`` of ``step_fn(state, Z_k, Zmask_k, params, config)`` over the scans, from an
+    empty prior (shared by the point and extended filters' ``run``)."""
 
     def body(s, zs):
-        return step(s, zs[0], zs[1], params, config)
+        return step_fn(s, zs[0], zs[1], params, config)
 
-    return jax.lax.scan(body, state, (Z, Zmask))
+    return jax.lax.scan(body, init(params, config), (Z, Zmask))
