@@ -2,8 +2,14 @@
 
 Same measurement sets, same model (F, Q, H, R, pS, pD, clutter intensity, births), same
 reduction settings (prune T = 1e-5, merge U = 4, J_max = 100) and the same state extraction
-(Vo & Ma Table III). Stone Soup runs with a Mahalanobis gate of 5 (as in PERFORMANCE.md) and
-without spawning (it has none); ours runs the paper's model with the spawn component.
+(Vo & Ma Table III). The timed comparison runs ours under Stone Soup's rules
+(``gmphd.stonesoup_settings``: a Mahalanobis gate of 5 as in PERFORMANCE.md, no spawning, its
+birth terms, its pruned-weight spread, its running-mean merge and clipping at 1). A second pair
+runs both with the paper's birth terms, pruning and Table II merge (ours timed; Stone Soup with
+its births given weight w / pS and no "birth" tag, no spread and its merge method replaced,
+untimed), and one row runs ours with the paper's model (spawn, no clipping).
+Timings: in this process (all its cores) and in a child pinned to one core; each filter is
+quoted at its faster setting.
 Reports ms per step (ours jitted, compile apart), mean OSPA (p = 1, c = 100 m) for both, the
 extended-target comparison, and a 100-run Monte Carlo of our filter in one ``vmap``.
 
@@ -19,6 +25,7 @@ import argparse
 import datetime
 import json
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -81,7 +88,15 @@ def _table2_reducer_class():
 
 
 def stonesoup_gmphd(
-    Z_list, params, *, gate=5.0, prune=1e-5, merge=4.0, jmax=100, table2_merge=False
+    Z_list,
+    params,
+    *,
+    gate=5.0,
+    prune=1e-5,
+    merge=4.0,
+    jmax=100,
+    table2_merge=False,
+    vo_ma_births=False,
 ):
     """Run Stone Soup's GM-PHD on a list of (m_k, 2) measurement arrays.
 
@@ -89,8 +104,14 @@ def stonesoup_gmphd(
         Z_list: measurements of each scan (m), T = 1 s apart.
         params: a ``jaxslam.tracking.PHDParams`` (its F, Q, H, R, pS, pD, clutter, births).
         table2_merge: replace the reducer's merge (each candidate against the running merged
-            mean, pairwise moment updates) by Vo & Ma's Table II, the rule jaxslam implements
-            (a diagnostic of where the two filters differ; not timed).
+            mean, pairwise moment updates) by Vo & Ma's Table II, jaxslam's default rule
+            (paired with ours under ``merge_rule="table2"``; not timed).
+        vo_ma_births: remove Stone Soup's two departures from Vo & Ma that remain once the
+            merge rule is the same (a diagnostic, not timed): its updater scales the detection
+            terms of birth components by pS (they are re-tagged before its "birth" test) and
+            gives them no missed-detection term, and its pruning spreads the pruned weight
+            over the survivors. Births then enter with weight w / pS and no "birth" tag (so
+            both terms come out as in the paper) and the pruning drops the weight.
 
     Returns:
         (list of (n_k, 4) estimates in our state order, list of seconds per step).
@@ -140,7 +161,13 @@ def stonesoup_gmphd(
         prob_detection=float(p["p_detect"]),
         prob_survival=float(p["p_survival"]),
     )
-    reducer = (_Table2Reducer if table2_merge else GaussianMixtureReducer)(
+    base = _Table2Reducer if table2_merge else GaussianMixtureReducer
+
+    class _NoSpread(base):
+        def prune(self, components_list):
+            return [c for c in components_list if c.weight >= self.prune_threshold]
+
+    reducer = (_NoSpread if vo_ma_births else base)(
         prune_threshold=prune,
         pruning=True,
         merge_threshold=merge,
@@ -148,8 +175,10 @@ def stonesoup_gmphd(
         max_number_components=jmax,
     )
     t0 = datetime.datetime(2020, 1, 1)
+    wscale = 1.0 / float(p["p_survival"]) if vo_ma_births else 1.0
+    btag = None if vo_ma_births else "birth"
     births = [
-        (float(w), m[PERM], P[np.ix_(PERM, PERM)])
+        (float(w) * wscale, m[PERM], P[np.ix_(PERM, PERM)])
         for w, m, P in zip(p["birth_weights"], p["birth_means"], p["birth_covs"], strict=True)
     ]
     state = set()
@@ -162,7 +191,7 @@ def stonesoup_gmphd(
         for w, m, P in births:
             current.add(
                 TaggedWeightedGaussianState(
-                    state_vector=m.reshape(4, 1), covar=P, weight=w, tag="birth", timestamp=ts
+                    state_vector=m.reshape(4, 1), covar=P, weight=w, tag=btag, timestamp=ts
                 )
             )
         hyps = hyp.hypothesise(current, dets, timestamp=ts, order_by_detection=True)
@@ -195,88 +224,153 @@ def ospa_np(X, Y, p=1.0, c=100.0):
     return float(((D[r, col].sum() + c**p * (n - m)) / n) ** (1 / p))
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer runs (< 2 minutes)")
-    args = ap.parse_args(argv)
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+def _configs(params):
+    """(params, config) of our three rows."""
+    from jaxslam.tracking import PHDConfig, gmphd
+
+    return {
+        # Stone Soup's rules (gmphd.stonesoup_settings): gate 5, no spawn, its birth terms, its
+        # reducer's pruned-weight spread, running-mean merge and clipping at 1
+        "same": gmphd.stonesoup_settings(params, gate=5.0),
+        # the paper's birth terms, pruning and Table II merge; Stone Soup's gate, clip, no spawn
+        "t2": (params, PHDConfig(use_spawn=False, max_merged_weight=1.0, gate=5.0)),
+        "paper": (params, PHDConfig()),  # the paper: spawn, no clipping, Table II
+    }
+
+
+def timing(n_runs: int, headline_only: bool = False) -> dict:
+    """Ours (the three configurations) and Stone Soup (its rules and the paper's) on the same
+    ``n_runs`` simulated runs (seeds 100, 101, ...): per run (ms/step, mean OSPA, mean |card
+    err|), our compile time and the largest merge-capacity overflow. ``headline_only``: only
+    the timed pair (ours and Stone Soup under Stone Soup's rules)."""
     import jax
     import jax.numpy as jnp
 
     jax.config.update("jax_enable_x64", True)
     from jaxslam.sim.tracking import MeasurementConfig, simulate_measurements, vo_ma_truth
-    from jaxslam.tracking import ETPHDConfig, PHDConfig, etphd, evaluate_run, gmphd
+    from jaxslam.tracking import evaluate_run, gmphd
 
-    n_ss_runs = 1 if args.quick else 3
-    n_mc = 100
     params = gmphd.vo_ma_params(dtype=jnp.float64)
     truth, alive = vo_ma_truth(100, jnp.float64)
     mcfg = MeasurementConfig(max_measurements=80)
-    # same settings as Stone Soup's GM-PHD: no spawn, merged weights clipped at 1 (its reducer)
-    cfg_same = PHDConfig(use_spawn=False, max_merged_weight=1.0, gate=5.0)
-    cfg = PHDConfig()  # the paper: spawn, no clipping
     run = jax.jit(gmphd.run, static_argnames="config")
 
-    def time_ours(c, sc):
+    def time_ours(pc, sc):
+        p, c = pc
         tic = time.perf_counter()
-        jax.block_until_ready(run(params, sc.Z, sc.Zmask, config=c))
+        jax.block_until_ready(run(p, sc.Z, sc.Zmask, config=c))
         comp = time.perf_counter() - tic
         ts = []
         for _ in range(21):  # median of 21 calls of the 100-scan run (timings here are noisy)
             tic = time.perf_counter()
-            _, info = jax.block_until_ready(run(params, sc.Z, sc.Zmask, config=c))
+            _, info = jax.block_until_ready(run(p, sc.Z, sc.Zmask, config=c))
             ts.append(time.perf_counter() - tic)
         score = evaluate_run(info, truth, alive, 1.0, 100.0)
-        over = int(jnp.max(info.prune_overflow))
         return (
-            np.median(ts) / 100 * 1e3,
-            float(jnp.mean(score.ospa)),
-            float(jnp.mean(jnp.abs(score.n_est - score.n_true))),
+            (
+                float(np.median(ts) / 100 * 1e3),
+                float(jnp.mean(score.ospa)),
+                float(jnp.mean(jnp.abs(score.n_est - score.n_true))),
+            ),
             comp,
-            over,
+            int(jnp.max(info.prune_overflow)),
         )
 
-    res = {"same": [], "paper": [], "ss": [], "ss_t2": []}
-    compile_s = None
-    overflow = 0
-    for r in range(n_ss_runs):
+    keys = ("same", "ss") if headline_only else ("same", "t2", "paper", "ss", "ss_paper")
+    res = {k: [] for k in keys}
+    compile_s, overflow = None, 0
+    T = [np.asarray(truth[k])[np.asarray(alive[k])] for k in range(100)]
+    for r in range(n_runs):
         sc = simulate_measurements(jax.random.PRNGKey(100 + r), truth, alive, params, mcfg)
-        for name, c in (("same", cfg_same), ("paper", cfg)):
-            ms, o, ce, comp, over = time_ours(c, sc)
+        for name, pc in _configs(params).items():
+            if name not in res:
+                continue
+            row, comp, over = time_ours(pc, sc)
             overflow = max(overflow, over)
-            if name == "same" and compile_s is None:
-                compile_s = comp
-            res[name].append((ms, o, ce))
+            compile_s = comp if compile_s is None else compile_s
+            res[name].append(row)
         Zl = [np.asarray(sc.Z[k])[np.asarray(sc.Zmask[k])] for k in range(100)]
-        est, tt = stonesoup_gmphd(Zl, params)
-        T = [np.asarray(truth[k])[np.asarray(alive[k])] for k in range(100)]
-        est2, _ = stonesoup_gmphd(Zl, params, table2_merge=True)
-        res["ss_t2"].append(
-            (
-                np.nan,
-                float(np.mean([ospa_np(T[k], est2[k]) for k in range(100)])),
-                float(np.mean([abs(len(est2[k]) - len(T[k])) for k in range(100)])),
+        for name, paper in (("ss", False), ("ss_paper", True)):
+            if name not in res:
+                continue
+            est, tt = stonesoup_gmphd(Zl, params, table2_merge=paper, vo_ma_births=paper)
+            res[name].append(
+                (
+                    float(np.median(tt) * 1e3) if name == "ss" else float("nan"),  # diagnostics
+                    float(np.mean([ospa_np(T[k], est[k]) for k in range(100)])),
+                    float(np.mean([abs(len(est[k]) - len(T[k])) for k in range(100)])),
+                )
             )
-        )
-        res["ss"].append(
-            (
-                np.median(tt) * 1e3,
-                float(np.mean([ospa_np(T[k], est[k]) for k in range(100)])),
-                float(np.mean([abs(len(est[k]) - len(T[k])) for k in range(100)])),
-            )
-        )
         print(
-            f"run {r}: ours {res['same'][-1]} paper {res['paper'][-1]} stonesoup {res['ss'][-1]}",
+            f"run {r} ({len(os.sched_getaffinity(0))} core(s)): "
+            + ", ".join(f"{k} {v[-1]}" for k, v in res.items()),
             file=sys.stderr,
         )
+    return {"res": res, "compile_s": compile_s, "overflow": overflow}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer runs (< 2 minutes)")
+    ap.add_argument(
+        "--timing-only", action="store_true", help="only the timed comparison, as one JSON line"
+    )
+    ap.add_argument(
+        "--one-core", action="store_true", help="pin this process to one CPU core first"
+    )
+    args = ap.parse_args(argv)
+    if args.one_core:  # before jax starts: XLA sizes its thread pool from the affinity
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
+    n_ss_runs = 1 if args.quick else 3
+    if args.timing_only:  # (--quick: only the headline pair, to stay within 2 minutes)
+        print(json.dumps(timing(n_ss_runs, headline_only=args.quick)))
+        return 0
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxslam.sim.tracking import MeasurementConfig, simulate_measurements, vo_ma_truth
+    from jaxslam.tracking import ETPHDConfig, etphd, evaluate_run, gmphd
+
+    n_mc = 100
+    params = gmphd.vo_ma_params(dtype=jnp.float64)
+    truth, alive = vo_ma_truth(100, jnp.float64)
+    mcfg = MeasurementConfig(max_measurements=80)
+    params_same, cfg_same = _configs(params)["same"]
+
+    # the timed comparison in this process (all its cores) and in a child pinned to one core:
+    # XLA:CPU's thread hand-offs cost more than these small kernels, and Stone Soup is faster
+    # pinned too; each side is quoted at the faster of the two (as PERFORMANCE.md does for the
+    # anchors' thread counts)
+    cores = len(os.sched_getaffinity(0))
+    t_all = timing(n_ss_runs)
+    t_one = None
+    if cores > 1:
+        cmd = [sys.executable, __file__, "--timing-only", "--one-core"]
+        out = subprocess.run(
+            cmd + (["--quick"] if args.quick else []), capture_output=True, text=True, check=True
+        )
+        t_one = json.loads(out.stdout.strip().splitlines()[-1])
+    res = t_all["res"]
+    compile_s, overflow = t_all["compile_s"], t_all["overflow"]
     med = {k: np.median(np.array(v), axis=0) for k, v in res.items()}
-    ours_ms, ospa_ours, card_ours = (float(x) for x in med["same"])
-    ss_ms, ospa_ss, card_ss = (float(x) for x in med["ss"])
+    med1 = dict(med)
+    if t_one:  # same filters, same numbers: only the times differ
+        med1.update({k: np.median(np.array(v), axis=0) for k, v in t_one["res"].items()})
+        for k in t_one["res"]:
+            np.testing.assert_allclose(
+                np.array(t_one["res"][k])[:, 1:], np.array(res[k])[:, 1:], rtol=1e-12
+            )
+    ours_ms = min(float(med["same"][0]), float(med1["same"][0]))
+    ss_ms = min(float(med["ss"][0]), float(med1["ss"][0]))
+    ospa_ours, card_ours = (float(x) for x in med["same"][1:])
+    ospa_ss, card_ss = (float(x) for x in med["ss"][1:])
 
     # Monte Carlo: 100 runs of simulate + filter + OSPA in one vmap
     def mc_one(key):
         sc = simulate_measurements(key, truth, alive, params, mcfg)
-        _, info = gmphd.run(params, sc.Z, sc.Zmask, cfg_same)
+        _, info = gmphd.run(params_same, sc.Z, sc.Zmask, cfg_same)
         s = evaluate_run(info, truth, alive, 1.0, 100.0)
         return s.ospa, jnp.abs(s.n_est - s.n_true)
 
@@ -295,13 +389,16 @@ def main(argv=None) -> int:
     p_ext = gmphd.vo_ma_params(clutter_rate=10.0, meas_rate=10.0, dtype=jnp.float64)
     ecfg = MeasurementConfig(max_measurements=64, extended=True)
     etc = ETPHDConfig()
+    p_ext_ss, cfg_ext_ss = gmphd.stonesoup_settings(p_ext)  # the point filter: Stone Soup's rules
 
     truth_e, alive_e = truth[:n_et_scans], alive[:n_et_scans]
 
     def et_one(key, extended):
         sc = simulate_measurements(key, truth_e, alive_e, p_ext, ecfg)
-        f = etphd.run if extended else gmphd.run
-        _, info = f(p_ext, sc.Z, sc.Zmask, etc if extended else cfg_same)
+        if extended:
+            _, info = etphd.run(p_ext, sc.Z, sc.Zmask, etc)
+        else:
+            _, info = gmphd.run(p_ext_ss, sc.Z, sc.Zmask, cfg_ext_ss)
         s = evaluate_run(info, truth_e, alive_e, 1.0, 100.0)
         return jnp.mean(s.ospa), jnp.mean(jnp.abs(s.n_est - s.n_true))
 
@@ -319,16 +416,34 @@ def main(argv=None) -> int:
     print(
         f"Vo & Ma scenario (100 scans, 50 clutter/scan), float64, CPU, median of {n_ss_runs} run(s)"
     )
-    print(f"{'':44s} {'ms/step':>9s} {'mean OSPA (m)':>14s} {'mean |card err|':>16s}")
-    rows_ = (
-        ("jaxslam GM-PHD, Stone Soup settings (jit)", med["same"]),
-        ("jaxslam GM-PHD, paper (spawn, no clip)", med["paper"]),
-        ("Stone Soup 1.9.1 GM-PHD (gate 5)", med["ss"]),
-        ("Stone Soup, its merge -> Table II (untimed)", med["ss_t2"]),
+    print(
+        f"{'':50s} {f'ms/step, {cores} cores':>16s} {'ms/step, 1 core':>16s} "
+        f"{'mean OSPA (m)':>14s} {'mean |card err|':>16s}"
     )
-    for name, (ms, o, ce) in rows_:
-        print(f"{name:44s} {ms:9.3f} {o:14.3f} {ce:16.3f}")
-    print(f"{'ratio Stone Soup / ours (same settings)':44s} {ratio:9.1f}")
+    rows_ = (
+        ("jaxslam GM-PHD, Stone Soup's rules (jit)", "same"),
+        ("Stone Soup 1.9.1 GM-PHD (gate 5)", "ss"),
+        ("jaxslam, paper's births/pruning/merge (jit)", "t2"),
+        ("Stone Soup, same changes (untimed)", "ss_paper"),
+        ("jaxslam GM-PHD, paper (spawn, no clip)", "paper"),
+    )
+    for name, k in rows_:
+        ms, o, ce = med[k]
+        ms1 = med1[k][0] if t_one and k in t_one["res"] else float("nan")
+        print(f"{name:50s} {ms:16.3f} {ms1:16.3f} {o:14.3f} {ce:16.3f}")
+    print(
+        f"ratio Stone Soup / ours (same settings, each at its faster setting): {ratio:.1f} "
+        f"({cores} cores: {med['ss'][0] / med['same'][0]:.1f}, "
+        f"1 core: {med1['ss'][0] / med1['same'][0]:.1f})"
+    )
+    d_same = [a[1] - b[1] for a, b in zip(res["same"], res["ss"], strict=True)]
+    d_t2 = [a[1] - b[1] for a, b in zip(res["t2"], res["ss_paper"], strict=True)]
+    print(
+        "per-run mean OSPA, ours - Stone Soup (m): Stone Soup's rules "
+        + ", ".join(f"{d:+.1e}" for d in d_same)
+        + "; paper's births/pruning/merge in both "
+        + ", ".join(f"{d:+.1e}" for d in d_t2)
+    )
     print(
         f"compile (ours, first call of the 100-scan scan): {compile_s:.1f} s; "
         f"max pruned survivors over merge capacity: {overflow}"
@@ -356,11 +471,19 @@ def main(argv=None) -> int:
         "higher_is_better": False,
         "ospa_ours": round(ospa_ours, 3),
         "ospa_anchor": round(ospa_ss, 3),
-        "ospa_anchor_table2_merge": round(float(med["ss_t2"][1]), 3),
+        "ospa_diff_per_run": [float(f"{d:.3g}") for d in d_same],
+        "ospa_diff_per_run_paper_rules": [float(f"{d:.3g}") for d in d_t2],
+        "ospa_ours_paper_rules": round(float(med["t2"][1]), 3),
+        "ospa_anchor_paper_rules": round(float(med["ss_paper"][1]), 3),
+        "ms_ours_paper_rules": round(min(float(med["t2"][0]), float(med1["t2"][0])), 4),
+        "ms_ours_all_cores": round(float(med["same"][0]), 4),
+        "ms_anchor_all_cores": round(float(med["ss"][0]), 3),
+        "ms_ours_one_core": round(float(med1["same"][0]), 4) if t_one else None,
+        "ms_anchor_one_core": round(float(med1["ss"][0]), 3) if t_one else None,
         "card_err_ours": round(card_ours, 4),
         "card_err_anchor": round(card_ss, 4),
         "ospa_ours_paper_settings": round(float(med["paper"][1]), 3),
-        "ms_ours_paper_settings": round(float(med["paper"][0]), 4),
+        "ms_ours_paper_settings": round(min(float(med["paper"][0]), float(med1["paper"][0])), 4),
         "compile_s": round(compile_s, 2),
         "mc_runs": n_mc,
         "mc_seconds": round(mc_s, 3),

@@ -3,7 +3,8 @@
 Kernels are pure functions with static shapes (fixed capacities + masks), usable under
 ``jit``/``vmap``/``grad``:
 
-- ``gmphd``: point-target GM-PHD (Vo & Ma 2006): ``predict``, ``update``, ``step``, ``run``.
+- ``gmphd``: point-target GM-PHD (Vo & Ma 2006): ``predict``, ``update``, ``step``, ``run``;
+  ``stonesoup_settings`` for Stone Soup's rules.
 - ``etphd``: extended-target GM-PHD (Granström, Lundquist, Orguner 2012) with distance
   partitioning, k-means sub-partitioning and an occlusion-aware detection probability.
 - ``mixture``: fixed-capacity Gaussian mixtures, merging, capping and state extraction.

@@ -73,6 +73,10 @@ class ETPHDConfig(PHDConfig):
         super().__post_init__()
         if self.gate != float("inf"):
             raise ConfigError("ETPHDConfig: the measurement gate is not used by the extended filter")
+        if not self.birth_missed_detection:
+            raise ConfigError(
+                "ETPHDConfig: birth_missed_detection=False is implemented for the point filter only"
+            )
         if not (0.0 <= self.min_pd <= 1.0):
             raise ConfigError(f"min_pd must be in [0, 1], got {self.min_pd}")
         if self.occluder_radius <= 0:

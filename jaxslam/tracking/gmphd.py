@@ -8,6 +8,10 @@ clutter Poisson with rate ``clutter_rate`` (per scan) uniform over a region of a
 Configuration (capacities, thresholds) is a frozen dataclass used as a static argument; the model
 (matrices, probabilities, rates, birth and spawn components) is a ``PHDParams`` pytree of arrays,
 so the log-likelihood of a run can be differentiated with respect to it.
+
+The defaults follow the paper; ``stonesoup_settings`` gives the parameters and configuration
+under which the filter computes what Stone Soup 1.9's GM-PHD computes (same estimates on every
+scan in the tests).
 """
 
 from __future__ import annotations
@@ -92,6 +96,16 @@ class PHDConfig:
         use_spawn: include the spawn intensity in the prediction.
         max_merged_weight: clip each merged weight at this value; inf (default) is the paper,
             1.0 is Stone Soup's reducer (a heuristic against over-counting).
+        merge_rule: ``"table2"`` (default, Vo & Ma's Table II: distances to the heaviest
+            component of the group) or ``"running"`` (Stone Soup's reducer: candidates from the
+            lightest up against the running merged mean, pairwise updates, the weight clipped
+            at ``max_merged_weight`` after each pair); see ``mixture.merge_cap``.
+        birth_missed_detection: give birth components a missed-detection term (True, the
+            paper); False drops a birth component that no measurement updates, as Stone Soup's
+            ``PHDUpdater`` does (the scan's log-likelihood is the same either way).
+        spread_pruned_weight: share the weight of the pruned terms equally among the
+            survivors (Stone Soup's reducer; keeps the expected number of targets); False
+            (default) drops it, as the paper does.
         gate: Mahalanobis distance (not squared) beyond which a measurement gives a component
             no detection term; inf (default) is the paper, Stone Soup's GM-PHD examples gate
             at a few sigma (its ``DistanceHypothesiser`` ``missed_distance``).
@@ -105,6 +119,9 @@ class PHDConfig:
     max_estimates: int = 16
     use_spawn: bool = True
     max_merged_weight: float = float("inf")
+    merge_rule: str = "table2"
+    birth_missed_detection: bool = True
+    spread_pruned_weight: bool = False
     gate: float = float("inf")
 
     def __post_init__(self):
@@ -118,6 +135,8 @@ class PHDConfig:
             raise ConfigError(f"merge_threshold must be >= 0, got {self.merge_threshold}")
         if self.extract_threshold <= 0:
             raise ConfigError(f"extract_threshold must be > 0, got {self.extract_threshold}")
+        if self.merge_rule not in ("table2", "running"):
+            raise ConfigError(f"merge_rule must be 'table2' or 'running', got {self.merge_rule!r}")
         if not self.gate > 0:
             raise ConfigError(f"gate must be > 0 (inf: no gate), got {self.gate}")
 
@@ -208,6 +227,33 @@ def vo_ma_params(
         meas_rate=f(meas_rate),
         occlusion=f(1.0),
     )
+
+
+def stonesoup_settings(params: PHDParams, gate: float = 5.0) -> tuple[PHDParams, PHDConfig]:
+    """Parameters and configuration under which this filter computes what Stone Soup 1.9's
+    GM-PHD (``GaussianMixtureHypothesiser`` + ``PHDUpdater`` + ``GaussianMixtureReducer``)
+    computes, for users who compare with it or move from it.
+
+    Stone Soup departs from Vo & Ma (2006) in five places: it gates measurements (here at
+    Mahalanobis ``gate``, its ``missed_distance``); its updater gives birth components no
+    missed-detection term and (they are re-tagged before its "birth" test) scales their
+    detection terms by pS, i.e. birth weights pS w_b; its reducer shares the pruned weight
+    among the survivors, merges each candidate against the running merged mean and clips the
+    merged weight at 1 after each pair. It has no spawning.
+
+    Returns:
+        (params with birth weights pS w_b, the matching PHDConfig).
+    """
+    p = params._replace(birth_weights=params.p_survival * params.birth_weights)
+    cfg = PHDConfig(
+        use_spawn=False,
+        max_merged_weight=1.0,
+        merge_rule="running",
+        birth_missed_detection=False,
+        spread_pruned_weight=True,
+        gate=gate,
+    )
+    return p, cfg
 
 
 def init(params: PHDParams, config: PHDConfig) -> GaussianMixture:
@@ -380,9 +426,15 @@ def finalize(
 
 def _prune(w, mask, Kc, config):
     """Pruning: (row, comp, weight) of the first ``Kc`` (1 + C, J) terms above the threshold,
-    of components in use (``compact_rows``), and their count."""
-    row, comp, total = compact_rows((w > config.prune_threshold) & mask[None, :], Kc)
-    return row, comp, w[row, comp], total
+    of components in use (``compact_rows``), and their count (with
+    ``config.spread_pruned_weight`` the pruned weight is shared equally by the survivors)."""
+    keep = (w > config.prune_threshold) & mask[None, :]
+    row, comp, total = compact_rows(keep, Kc)
+    wsel = w[row, comp]
+    if config.spread_pruned_weight:
+        pruned = jnp.sum(jnp.where(mask[None, :] & ~keep, w, 0.0))
+        wsel = wsel + pruned / jnp.maximum(total, 1).astype(w.dtype)
+    return row, comp, wsel, total
 
 
 def _finalize_selected(pred, row, comp, wsel, total, cell_zbar, cell_n, params, config):
@@ -409,6 +461,7 @@ def _finalize_selected(pred, row, comp, wsel, total, cell_zbar, cell_n, params, 
         config.merge_threshold,
         config.max_components,
         config.max_merged_weight,
+        config.merge_rule,
     )
     return mix, prune_overflow, capped
 
@@ -424,12 +477,16 @@ def update(
     params: PHDParams,
     config: PHDConfig,
     p_detect: Float[Array, " J"] | None = None,
+    persist: Bool[Array, " J"] | None = None,
 ) -> tuple[GaussianMixture, Float[Array, ""], Int[Array, ""], Int[Array, ""]]:
     """Point-target PHD update (Vo & Ma Table I, steps 3-4) followed by prune/merge/cap.
 
     Args:
         pred: predicted mixture. Z: (M, d) measurements (m), Zmask: (M,) which are real.
         p_detect: optional per-component detection probability (J,); defaults to params.p_detect.
+        persist: optional (J,) mask of the components that keep a missed-detection term
+            (default: all); ``step`` clears it on the birth slots when
+            ``config.birth_missed_detection`` is False.
 
     Returns:
         (posterior, loglik, prune_overflow, cap_dropped). ``loglik`` is
@@ -440,8 +497,10 @@ def update(
     pd = jnp.broadcast_to(params.p_detect if p_detect is None else p_detect, (J,)).astype(dtype)
     Kc = min(config.merge_capacity, (Z.shape[0] + 1) * J)
 
-    def select(mix, pdj):
-        w, loglik = _point_weights(mix, pdj, Z, Zmask, params, config)
+    keep = jnp.ones((J,), bool) if persist is None else persist
+
+    def select(mix, pdj, keepj):
+        w, loglik = _point_weights(mix, pdj, Z, Zmask, params, config, keepj)
         return (*_prune(w, mix.mask, Kc, config), loglik)
 
     Ja = min(_SMALL_MIXTURE, J)
@@ -455,12 +514,12 @@ def update(
             sub = GaussianMixture(
                 pred.weights[act], pred.means[act], pred.covs[act], jnp.arange(Ja) < n
             )
-            row, col, wsel, total, loglik = select(sub, pd[act])
+            row, col, wsel, total, loglik = select(sub, pd[act], keep[act])
             return row, act[col], wsel, total, loglik
 
-        sel = jax.lax.cond(jnp.sum(pred.mask) <= Ja, small, lambda _: select(pred, pd), None)
+        sel = jax.lax.cond(jnp.sum(pred.mask) <= Ja, small, lambda _: select(pred, pd, keep), None)
     else:
-        sel = select(pred, pd)
+        sel = select(pred, pd, keep)
     row, comp, wsel, total, loglik = sel
     ones = jnp.ones(Z.shape[0], dtype)
     mix, po, cd = _finalize_selected(pred, row, comp, wsel, total, Z, ones, params, config)
@@ -470,9 +529,9 @@ def update(
 _SMALL_MIXTURE = 32  # slots of the small-mixture path of the point update (see update)
 
 
-def _point_weights(pred, pd, Z, Zmask, params, config):
-    """(1 + M, J) posterior weights (row 0 missed detections, row m + 1 measurement m) and the
-    scan's log-likelihood."""
+def _point_weights(pred, pd, Z, Zmask, params, config, keep):
+    """(1 + M, J) posterior weights (row 0 missed detections, 0 where ``keep`` is False; row
+    m + 1 measurement m) and the scan's log-likelihood."""
     dtype = pred.weights.dtype
     d = params.H.shape[0]
     H, R = params.H, params.R
@@ -497,7 +556,7 @@ def _point_weights(pred, pd, Z, Zmask, params, config):
     kappa = params.clutter_rate / params.clutter_area
     den = kappa + g @ c  # (M,)
     w_det = g * c[None, :] / den[:, None]
-    w = jnp.concatenate([(wj * (1.0 - pd))[None, :], w_det], axis=0)
+    w = jnp.concatenate([jnp.where(keep, wj * (1.0 - pd), 0.0)[None, :], w_det], axis=0)
     loglik = -params.clutter_rate - jnp.sum(pd * wj) + jnp.sum(jnp.where(Zmask, jnp.log(den), 0.0))
     return w, loglik
 
@@ -530,7 +589,13 @@ def step(
 ) -> tuple[GaussianMixture, PHDInfo]:
     """One scan: predict, update with (Z, Zmask), prune, merge, cap, extract."""
     pred = predict(state, params, config.use_spawn)
-    mix, loglik, po, cd = update(pred, Z, Zmask, params, config)
+    persist = None
+    if not config.birth_missed_detection:  # predict's layout: survivors, births, spawns
+        J, B = state.weights.shape[0], params.birth_weights.shape[0]
+        persist = (jnp.arange(pred.weights.shape[0]) < J) | (
+            jnp.arange(pred.weights.shape[0]) >= J + B
+        )
+    mix, loglik, po, cd = update(pred, Z, Zmask, params, config, persist=persist)
     return mix, _info(mix, loglik, po, cd, config)
 
 

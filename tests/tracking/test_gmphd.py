@@ -60,30 +60,78 @@ def test_equals_numpy_reference_step_by_step(vo_ma, use_spawn):
     assert step._cache_size() == n_cache
 
 
-def test_matches_or_beats_stonesoup(vo_ma):
-    """Same 60 measurement sets, same model and reduction as Stone Soup's GM-PHD: T = 1e-5, U = 4,
-    Jmax = 100, no spawn (Stone Soup has none), merged weights clipped at 1 (as its reducer does),
-    Mahalanobis gate 5. Stone Soup also spreads the pruned weight (no measurable effect here) and
-    merges each candidate against the running merged mean instead of Vo & Ma's Table II (which we
-    implement): on these scans that makes its OSPA 0.5 % lower (14.28 vs 14.36 m); with its merge
-    swapped for Table II it gives ours to 1e-4 m (benchmarks/phd.py runs). Within 1 % here."""
+def _same_estimates(E, F, tol=1e-6):
+    """Per scan, the same multiset of estimated states (up to order)."""
+    for k, (a, b) in enumerate(zip(E, F, strict=True)):
+        assert a.shape == b.shape, f"scan {k}: {len(a)} vs {len(b)} estimates"
+        if len(a):
+            ka, kb = np.lexsort(a.T[::-1]), np.lexsort(b.T[::-1])
+            np.testing.assert_allclose(a[ka], b[kb], atol=tol, err_msg=f"scan {k}")
+
+
+@pytest.mark.parametrize("rules", ["stonesoup", "paper"])
+def test_equals_stonesoup(vo_ma, rules):
+    """Same 60 measurement sets, same model and reduction settings as Stone Soup's GM-PHD
+    (T = 1e-5, U = 4, Jmax = 100, no spawn, Mahalanobis gate 5, merged weights clipped at 1).
+
+    ``stonesoup``: ours under ``gmphd.stonesoup_settings`` (Stone Soup's birth terms, pruned-
+    weight spread and running-mean merge) against Stone Soup as shipped. ``paper``: ours with
+    the paper's birth terms, pruning and Table II merge against Stone Soup with those changes
+    (births of weight w / pS without its "birth" tag, no spread, its merge method replaced).
+    Either way the two give the same estimates on every scan, hence the same OSPA. (The two
+    rule sets do differ: on 5 of 20 other seeds the paper's rules give a 0.14-0.31 m higher
+    mean OSPA, which is why the comparison in benchmarks/phd.py uses Stone Soup's.)"""
     from benchmarks.phd import ospa_np, stonesoup_gmphd
+    from jaxslam.tracking import gmphd
 
     p, sc, step, truth, alive = (vo_ma[k] for k in ("params", "sc", "step", "truth", "alive"))
     n = 60
-    cfg = dataclasses.replace(vo_ma["config"], gate=5.0)
-    _, infos = run_steps(step, p, cfg, sc.Z, sc.Zmask, n=n)
-    est_ss, _ = stonesoup_gmphd(np_sets(sc.Z[:n], sc.Zmask[:n]), p)
-    T = np_sets(truth[:n], alive[:n])
+    if rules == "stonesoup":
+        p_ours, cfg = gmphd.stonesoup_settings(p, gate=5.0)
+    else:
+        p_ours, cfg = p, dataclasses.replace(vo_ma["config"], gate=5.0)
+    _, infos = run_steps(step, p_ours, cfg, sc.Z, sc.Zmask, n=n)
+    paper = rules == "paper"
+    est_ss, _ = stonesoup_gmphd(
+        np_sets(sc.Z[:n], sc.Zmask[:n]), p, table2_merge=paper, vo_ma_births=paper
+    )
     E = [np.asarray(i.estimates)[np.asarray(i.estimate_mask)] for i in infos]
+    _same_estimates(E, est_ss)
+    T = np_sets(truth[:n], alive[:n])
     ospa_ours = np.mean([ospa_np(T[k], E[k]) for k in range(n)])
     ospa_ss = np.mean([ospa_np(T[k], est_ss[k]) for k in range(n)])
-    card_ours = np.mean([abs(len(E[k]) - len(T[k])) for k in range(n)])
-    card_ss = np.mean([abs(len(est_ss[k]) - len(T[k])) for k in range(n)])
-    assert ospa_ours <= ospa_ss * 1.01, (ospa_ours, ospa_ss)
-    assert card_ours <= card_ss + 0.05, (card_ours, card_ss)
-    # and both track: far below the cut-off
-    assert ospa_ours < 30.0
+    np.testing.assert_allclose(ospa_ours, ospa_ss, rtol=1e-9)
+    assert ospa_ours < 30.0  # and both track: far below the cut-off
+
+
+def test_birth_missed_detection_and_pruned_weight_spread(vo_ma):
+    """``birth_missed_detection=False``: with no measurement, a scan leaves no birth component
+    (the paper keeps each with weight (1 - pD) w_b). ``spread_pruned_weight``: pruning keeps
+    the total weight (the cardinality equals that without pruning); without it, it drops."""
+    from jaxslam.tracking import gmphd
+
+    p, sc = vo_ma["params"], vo_ma["sc"]
+    base = PHDConfig(use_spawn=False, merge_threshold=0.0)
+    step = jax.jit(gmphd.step, static_argnames="config")
+    s0 = gmphd.init(p, base)
+    noZ = jnp.zeros_like(sc.Zmask[0])
+    mix, _ = step(s0, sc.Z[0], noZ, p, config=base)
+    wb = np.sort(np.asarray(p.birth_weights) * (1 - float(p.p_detect)))
+    np.testing.assert_allclose(np.sort(np.asarray(mix.weights)[np.asarray(mix.mask)]), wb)
+    mix, _ = step(
+        s0, sc.Z[0], noZ, p, config=dataclasses.replace(base, birth_missed_detection=False)
+    )
+    assert int(mix.mask.sum()) == 0
+    # one scan with measurements from a populated prior: cardinality with T = 1e-3
+    s1, _ = step(s0, sc.Z[0], sc.Zmask[0], p, config=base)
+    cards = {}
+    for name, T, spread in (("all", 0.0, False), ("spread", 1e-3, True), ("drop", 1e-3, False)):
+        c = dataclasses.replace(base, prune_threshold=T, spread_pruned_weight=spread)
+        _, info = step(s1, sc.Z[1], sc.Zmask[1], p, config=c)
+        assert int(info.prune_overflow) == 0
+        cards[name] = float(info.cardinality)
+    np.testing.assert_allclose(cards["spread"], cards["all"], rtol=1e-12)
+    assert cards["drop"] < cards["all"] - 1e-4, cards
 
 
 def test_jax_ospa_equals_scipy_on_run(vo_ma):
@@ -131,7 +179,147 @@ def test_merge_cap_counts_what_the_cap_drops():
     np.testing.assert_allclose(np.asarray(mix2.means[0]), np.asarray(mbar), rtol=1e-6)
 
 
+def _random_candidates(seed, K=16, n=4, n_masked=3):
+    """Clustered candidates (so that groups form, some of total weight above 1), the last
+    ``n_masked`` slots unused."""
+    rng = np.random.default_rng(seed)
+    centers = rng.normal(0.0, 6.0, (4, n))
+    means = centers[rng.integers(0, 4, K)] + rng.normal(0.0, 1.0, (K, n))
+    A = rng.normal(0.0, 0.5, (K, n, n))
+    covs = A @ A.transpose(0, 2, 1) + np.eye(n) * rng.uniform(0.5, 2.0, (K, 1, 1))
+    w = rng.uniform(0.05, 0.9, K)
+    mask = np.arange(K) < K - n_masked
+    return w, means, covs, mask
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_running_merge_equals_stonesoup_reducer(seed):
+    """``merge_rule="running"`` against Stone Soup's own ``GaussianMixtureReducer.merge`` on the
+    same candidates (its clipping at 1 included), and different from Table II on some."""
+    from stonesoup.mixturereducer.gaussianmixture import GaussianMixtureReducer
+    from stonesoup.types.state import WeightedGaussianState
+
+    w, means, covs, mask = _random_candidates(seed)
+    K, n = means.shape
+    comps = [
+        WeightedGaussianState(means[i].reshape(n, 1), covs[i], weight=w[i])
+        for i in range(K)
+        if mask[i]
+    ]
+    out = GaussianMixtureReducer(merge_threshold=4.0).merge(comps)
+    ref = sorted(
+        (
+            (float(c.weight), np.asarray(c.state_vector, float).ravel(), np.asarray(c.covar))
+            for c in out
+        ),
+        key=lambda t: -t[0],
+    )
+    args = (jnp.asarray(w), jnp.asarray(means), jnp.asarray(covs), jnp.asarray(mask), 4.0, K, 1.0)
+    mix, dropped = _merge_running(*args)
+    m = np.asarray(mix.mask)
+    assert int(dropped) == 0 and m.sum() == len(ref)
+    order = np.argsort(-np.asarray(mix.weights)[m], kind="stable")
+    np.testing.assert_allclose(np.asarray(mix.weights)[m][order], [r[0] for r in ref], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(mix.means)[m][order], [r[1] for r in ref], atol=1e-12)
+    np.testing.assert_allclose(np.asarray(mix.covs)[m][order], [r[2] for r in ref], atol=1e-12)
+
+
+_merge_running = jax.jit(lambda *a: merge_cap(*a, "running"), static_argnums=(4, 5, 6))
+_merge_table2 = jax.jit(lambda *a: merge_cap(*a, "table2"), static_argnums=(4, 5, 6))
+
+
+def test_running_merge_differs_from_table2_on_some_candidates():
+    """The two rules are not the same function: on some candidate sets they merge differently
+    (the mean of a group moves away from its head's), on others alike."""
+    differ = []
+    for seed in range(6):
+        w, means, covs, mask = _random_candidates(seed)
+        args = (jnp.asarray(w), jnp.asarray(means), jnp.asarray(covs), jnp.asarray(mask), 4.0)
+        a, _ = _merge_running(*args, w.shape[0], 1.0)
+        b, _ = _merge_table2(*args, w.shape[0], 1.0)
+        wa = np.sort(np.asarray(a.weights)[np.asarray(a.mask)])
+        wb = np.sort(np.asarray(b.weights)[np.asarray(b.mask)])
+        differ.append(wa.shape != wb.shape or not np.allclose(wa, wb, rtol=1e-9))
+    assert any(differ) and not all(differ), differ
+
+
+def test_running_merge_gradient_matches_finite_differences():
+    """Merged moments of the running rule are differentiable in the candidates' weights, means
+    and covariances: reverse mode against central differences (the merge decisions do not
+    change for these steps), on candidates where the clipping at 1 acts, three-member groups
+    form and a head alone weighs more than 1."""
+    w, means, covs, mask = _random_candidates(4)
+    w = w * 1.5
+    K = w.shape[0]
+    rng = np.random.default_rng(0)
+    cw = jnp.asarray(rng.normal(size=K))
+    cm = jnp.asarray(rng.normal(size=means.shape))
+    cP = jnp.asarray(rng.normal(size=covs.shape))
+
+    @jax.jit
+    def f(w, means, covs):
+        mix, _ = merge_cap(w, means, covs, jnp.asarray(mask), 4.0, K, 1.0, "running")
+        ok = mix.mask
+        return (
+            jnp.sum(jnp.where(ok, mix.weights, 0.0) * cw)
+            + jnp.sum(jnp.where(ok[:, None], mix.means, 0.0) * cm)
+            + jnp.sum(jnp.where(ok[:, None, None], mix.covs, 0.0) * cP)
+        )
+
+    x = (jnp.asarray(w), jnp.asarray(means), jnp.asarray(covs))
+    grads = jax.jit(jax.grad(f, argnums=(0, 1, 2)))(*x)
+    h = 1e-6
+    cases = [(0, (i,)) for i in range(K)] + [(1, (1, 0)), (1, (7, 2)), (2, (4, 1, 1))]
+    for a, idx in cases:
+        e = np.zeros(x[a].shape)
+        e[idx] = h
+        xp, xm = list(x), list(x)
+        xp[a], xm[a] = x[a] + e, x[a] - e
+        fd = (f(*xp) - f(*xm)) / (2 * h)
+        np.testing.assert_allclose(float(grads[a][idx]), float(fd), rtol=1e-5, atol=1e-7)
+    mix, _ = merge_cap(*x, jnp.asarray(mask), 4.0, K, 1.0, "running")
+    assert np.any(np.asarray(mix.weights)[np.asarray(mix.mask)] == 1.0)  # clipped
+    assert np.any(w[mask] > 1.0)
+
+
+def test_running_shares_equal_a_replay_of_stonesoups_pairwise_updates():
+    """Each member's share of its merged moments, from the merging loop and from the closed form
+    used for the derivative, against a NumPy replay of the pairwise updates (clipping at 1)."""
+    from jaxslam.tracking.mixture import _running_groups, _running_shares_closed, spd_inverse
+
+    w, means, covs, mask = _random_candidates(4)
+    w = jnp.asarray(w) * 1.5  # more clipping at the cap
+    label, ref, coef, count = _running_groups(
+        w, jnp.asarray(means), spd_inverse(jnp.asarray(covs)), jnp.asarray(mask), 4.0, 1.0, w
+    )
+    assert bool(jnp.all((label >= 0) == jnp.asarray(mask)))
+    W = np.asarray(w)
+    K = W.shape[0]
+    shares, plain, seq, t = np.zeros(K), np.zeros(K), np.full(K, -1.0), 0
+    for g in range(int(count)):
+        members = [i for i in range(K) if int(label[i]) == g]
+        head = int(ref[members[0]])
+        # a group's members join lightest first
+        order = [head] + sorted((i for i in members if i != head), key=lambda i: W[i])
+        Wr, mean_w = W[head], {head: 1.0}
+        for i in order[1:]:
+            r = Wr / (Wr + W[i])
+            for k in mean_w:
+                mean_w[k] *= r
+            mean_w[i] = 1.0 - r
+            Wr = min(Wr + W[i], 1.0)
+        for i in order:
+            shares[i], seq[i], t = mean_w[i], t, t + 1
+            plain[i] = W[i] / W[order].sum()
+    assert np.abs(shares - plain).max() > 1e-3  # the clipping changes the shares here
+    np.testing.assert_allclose(np.asarray(coef), shares, rtol=1e-12, atol=1e-15)
+    closed = _running_shares_closed(w, jnp.asarray(seq), ref, label >= 0, jnp.asarray(1.0, w.dtype))
+    np.testing.assert_allclose(np.asarray(closed), shares, rtol=1e-12, atol=1e-15)
+
+
 def test_config_validation():
+    with pytest.raises(ConfigError, match="merge_rule"):
+        PHDConfig(merge_rule="stonesoup")
     with pytest.raises(ConfigError):
         PHDConfig(max_components=0)
     with pytest.raises(ConfigError):
@@ -140,6 +328,8 @@ def test_config_validation():
 
     with pytest.raises(ConfigError, match="gate"):
         ETPHDConfig(gate=5.0)  # the extended filter has no measurement gate
+    with pytest.raises(ConfigError, match="birth_missed_detection"):
+        ETPHDConfig(birth_missed_detection=False)
 
 
 def test_compact_rows_equals_numpy_nonzero():
