@@ -340,8 +340,8 @@ def main(argv=None) -> int:
     params_same, cfg_same = _configs(params)["same"]
 
     # the timed comparison in this process (all its cores) and in a child pinned to one core:
-    # XLA:CPU's thread hand-offs cost more than these small kernels, and Stone Soup is faster
-    # pinned too; each side is quoted at the faster of the two (as PERFORMANCE.md does for the
+    # XLA:CPU's thread hand-offs cost more than these small kernels, and Stone Soup's time moves
+    # too; each side is quoted at the faster of the two (as PERFORMANCE.md does for the
     # anchors' thread counts)
     cores = len(os.sched_getaffinity(0))
     t_all = timing(n_ss_runs)
@@ -433,8 +433,8 @@ def main(argv=None) -> int:
         print(f"{name:50s} {ms:16.3f} {ms1:16.3f} {o:14.3f} {ce:16.3f}")
     print(
         f"ratio Stone Soup / ours (same settings, each at its faster setting): {ratio:.1f} "
-        f"({cores} cores: {med['ss'][0] / med['same'][0]:.1f}, "
-        f"1 core: {med1['ss'][0] / med1['same'][0]:.1f})"
+        f"({cores} cores: {med['ss'][0] / med['same'][0]:.1f}"
+        + (f", 1 core: {med1['ss'][0] / med1['same'][0]:.1f})" if t_one else ")")
     )
     d_same = [a[1] - b[1] for a, b in zip(res["same"], res["ss"], strict=True)]
     d_t2 = [a[1] - b[1] for a, b in zip(res["t2"], res["ss_paper"], strict=True)]

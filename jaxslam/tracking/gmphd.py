@@ -592,9 +592,8 @@ def step(
     persist = None
     if not config.birth_missed_detection:  # predict's layout: survivors, births, spawns
         J, B = state.weights.shape[0], params.birth_weights.shape[0]
-        persist = (jnp.arange(pred.weights.shape[0]) < J) | (
-            jnp.arange(pred.weights.shape[0]) >= J + B
-        )
+        slot = jnp.arange(pred.weights.shape[0])
+        persist = (slot < J) | (slot >= J + B)
     mix, loglik, po, cd = update(pred, Z, Zmask, params, config, persist=persist)
     return mix, _info(mix, loglik, po, cd, config)
 

@@ -110,9 +110,8 @@ def test_birth_missed_detection_and_pruned_weight_spread(vo_ma):
     the total weight (the cardinality equals that without pruning); without it, it drops."""
     from jaxslam.tracking import gmphd
 
-    p, sc = vo_ma["params"], vo_ma["sc"]
+    p, sc, step = vo_ma["params"], vo_ma["sc"], vo_ma["step"]
     base = PHDConfig(use_spawn=False, merge_threshold=0.0)
-    step = jax.jit(gmphd.step, static_argnames="config")
     s0 = gmphd.init(p, base)
     noZ = jnp.zeros_like(sc.Zmask[0])
     mix, _ = step(s0, sc.Z[0], noZ, p, config=base)
