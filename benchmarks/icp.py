@@ -193,14 +193,20 @@ def bench_2d(reps, n_pairs=1024, quick=False):
     pts, mask = scans_to_points(log)
     k = np.arange(n_pairs) % (len(log) - 1)
     src, sm, tgt, tm = pts[k + 1], mask[k + 1], pts[k], mask[k]
+    # ours gets its inputs already in device memory, as small_gicp gets its clouds already built
+    src_d, sm_d, tgt_d, tm_d = (jax.device_put(a) for a in (src, sm, tgt, tm))
     gt = np.asarray(between_xytheta(jnp.asarray(log.poses[k]), jnp.asarray(log.poses[k + 1])))
     a0, inc = float(log.angles[0]), float(log.angles[1] - log.angles[0])
     rows = []
     out = {}
+    # small_gicp's own stopping rule (its align() defaults: 20 iterations, 1e-3 m, 0.1 deg), so
+    # that both stop alike; the library default (30 iterations, 1e-4) is the "strict" row
+    stop = {"max_iterations": 20, "translation_eps": 1e-3, "rotation_eps": np.radians(0.1)}
     variants = (  # (name, key, scan_config options)
-        ("jaxslam p2plane, band in 15-beam segments (default)", "default", {}),
-        ("jaxslam p2plane, per-point projected window", "window", {"band": False}),
-        ("jaxslam p2plane, one band per pair", "band", {"segment_beams": 0, "half_width": 8}),
+        ("jaxslam p2plane, 15-beam band segments", "default", stop),
+        ("  same, library default stop (30 it., 1e-4)", "strict", {}),
+        ("jaxslam p2plane, per-point projected window", "window", {"band": False, **stop}),
+        ("jaxslam p2plane, one band per pair", "band", {"segment_beams": 0, "half_width": 8, **stop}),
     )
     for name, key, opts in variants:
         chunk = None
@@ -210,7 +216,7 @@ def bench_2d(reps, n_pairs=1024, quick=False):
                 Cloud(s, a), Cloud(t, b), None, cfg, chunk=chunk
             )
         )
-        t, r = _median_time(lambda f=f: jax.block_until_ready(f(src, sm, tgt, tm)), reps)
+        t, r = _median_time(lambda f=f: jax.block_until_ready(f(src_d, sm_d, tgt_d, tm_d)), reps)
         est = np.concatenate(
             [
                 np.asarray(r.transform.translation()),
@@ -218,7 +224,7 @@ def bench_2d(reps, n_pairs=1024, quick=False):
             ],
             1,
         )
-        rows.append((name, n_pairs / t, _err2(est, gt)))
+        rows.append((name, n_pairs / t, _err2(est, gt), float(np.mean(np.asarray(r.iterations)))))
         out[key] = (n_pairs / t, _err2(est, gt))
     sg_rate = {}
     for th in (1, 2):
@@ -233,34 +239,37 @@ def bench_2d(reps, n_pairs=1024, quick=False):
         ]
 
         def loop(th=th, clouds=clouds):
-            res = []
+            res, its = [], []
             for tp_, sp_ in clouds:
                 r = small_gicp.align(tp_, sp_, registration_type="ICP", downsampling_resolution=1e-3,
                                      max_correspondence_distance=1.0, num_threads=th)  # fmt: skip
                 T = r.T_target_source
                 res.append([T[0, 3], T[1, 3], np.arctan2(T[1, 0], T[0, 0])])
-            return np.asarray(res)
+                its.append(r.iterations)
+            return np.asarray(res), np.asarray(its)
 
-        t, est = _median_time(loop, max(1, reps // 2))
+        t, (est, its) = _median_time(loop, max(1, reps // 2))
         sg_rate[th] = (n_sg / t, _err2(est, gt[:n_sg]))
         rows.append(
             (
                 f"small_gicp ICP looped, {th} thread(s) [{n_sg} pairs]",
                 n_sg / t,
                 _err2(est, gt[:n_sg]),
+                float(np.mean(its)),
             )
         )
     print(
         f"\n(b) 2D batch: {n_pairs} consecutive Intel pairs (180 beams), identity initial guess, max corr. 1 m"
     )
-    print(f"{'method':48s} {'pairs/s':>10s} {'median err m':>13s} {'median err deg':>15s}")
-    for name, rate, (et, er) in rows:
-        print(f"{name:48s} {rate:10.1f} {et:13.4f} {er:15.3f}")
+    print(f"{'method':48s} {'pairs/s':>10s} {'median err m':>13s} {'median err deg':>15s} {'mean iters':>11s}")
+    for name, rate, (et, er), its in rows:
+        print(f"{name:48s} {rate:10.1f} {et:13.4f} {er:15.3f} {its:11.2f}")
     best_th = max(sg_rate, key=lambda t: sg_rate[t][0])
     anchor = sg_rate[best_th][0]
     ours = out["default"][0]
     print(
-        f"ratio ours (default) / small_gicp ({best_th} thread): {ours / anchor:.2f}; "
+        f"ratio ours / small_gicp ({best_th} thread), same stopping rule: {ours / anchor:.2f}; "
+        f"library default stop {out['strict'][0] / anchor:.2f}; "
         f"projected window {out['window'][0] / anchor:.2f}; one band per pair {out['band'][0] / anchor:.2f}"
     )
     return (
@@ -270,6 +279,9 @@ def bench_2d(reps, n_pairs=1024, quick=False):
         {
             "ours_err_m": out["default"][1][0],
             "ours_err_deg": out["default"][1][1],
+            "ours_strict_stop_pairs_per_s": out["strict"][0],
+            "ours_strict_stop_err_m": out["strict"][1][0],
+            "ours_strict_stop_err_deg": out["strict"][1][1],
             "ours_window_pairs_per_s": out["window"][0],
             "ours_window_err_m": out["window"][1][0],
             "ours_window_err_deg": out["window"][1][1],

@@ -20,12 +20,14 @@ reverse-mode ``grad`` work. Degenerate input (fewer inliers than the degrees of 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
@@ -36,8 +38,10 @@ from jaxslam.registration.neighbors import (
     SearchConfig,
     VoxelHash,
     band_match,
+    band_segments,
     build_index,
     nearest,
+    to_segments,
 )
 from jaxslam.registration.normals import estimate_normals
 
@@ -405,25 +409,41 @@ def _solve3(A, b):
     return jnp.where(ok, inv @ b, jnp.nan)
 
 
-def _gn_step(p, q, n, w, dim, eps):
-    J = _jacobians(p, n)
-    r = jnp.sum(n * (p - q), -1)
-    # the 6 + 3 distinct entries as plain sums: under vmap, einsum here becomes batched tiny dots
-    # (or YNN reductions) that were most of a 2D iteration on the CPU
-    k = J.shape[-1]
-    cols = [J[:, a] for a in range(k)]
+@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
+def _sum_all(terms, axes):
+    """Sums of several arrays in one variadic reduction: its fused loop computes the inputs of a
+    point once for all the sums (separate sums each recompute the band search's select chain on
+    the CPU). Differentiable: the tangent is the sum of the tangents (JAX's rule for a general
+    ``lax.reduce`` fails on terms that do not depend on the input)."""
+    zero = jnp.zeros((), terms[0].dtype)
+    return jax.lax.reduce(
+        tuple(terms), (zero,) * len(terms), lambda xs, ys: tuple(a + b for a, b in zip(xs, ys, strict=True)), axes
+    )
+
+
+@_sum_all.defjvp
+def _sum_all_jvp(axes, primals, tangents):
+    (terms,), (dterms,) = primals, tangents
+    return _sum_all(terms, axes), tuple(jnp.sum(d, axis=axes) for d in dterms)
+
+
+def _normal_terms(cols, r, w):
+    """The products whose sums are the normal equations: 6 (or 21) entries of H, then g."""
+    k = len(cols)
     wc = [w * c for c in cols]
     pairs = [(a, b) for a in range(k) for b in range(a, k)]
-    terms = tuple(wc[a] * cols[b] for a, b in pairs) + tuple(c * r for c in wc)
-    # one variadic reduction: its fused loop computes the correspondences of a point once for
-    # all the sums (separate sums each recompute the band search's select chain on the CPU)
-    zero = jnp.zeros((), w.dtype)
-    sums = jax.lax.reduce(
-        terms, (zero,) * len(terms), lambda xs, ys: tuple(a + b for a, b in zip(xs, ys, strict=True)), (0,)
-    )
+    return pairs, tuple(wc[a] * cols[b] for a, b in pairs) + tuple(c * r for c in wc)
+
+
+def _sym_matrix(pairs, sums, k):
     ent = dict(zip(pairs, sums[: len(pairs)], strict=True))
-    H = jnp.stack([jnp.stack([ent[min(a, b), max(a, b)] for b in range(k)]) for a in range(k)])
-    g = jnp.stack(sums[len(pairs) :])
+    return jnp.stack([jnp.stack([ent[min(a, b), max(a, b)] for b in range(k)]) for a in range(k)])
+
+
+def _gn_solve(pairs, sums, k, dim):
+    """Gauss-Newton step from the sums of :func:`_normal_terms`: (exp(delta), ok)."""
+    H = _sym_matrix(pairs, sums, k)
+    g = jnp.stack(sums[len(pairs) : len(pairs) + k])
     scale = jnp.trace(H) / k
     ok_scale = scale > 0
     damp = jnp.where(ok_scale, scale, 1.0) * jnp.asarray(1e-12, H.dtype)
@@ -433,6 +453,61 @@ def _gn_step(p, q, n, w, dim, eps):
     delta = jnp.where(ok, delta, 0.0)
     g_ = jaxlie.SE2 if dim == 2 else jaxlie.SE3
     return g_.exp(delta), ok
+
+
+def _gn_step(p, q, n, w, dim, eps):
+    J = _jacobians(p, n)
+    r = jnp.sum(n * (p - q), -1)
+    # the 6 + 3 distinct entries as plain sums: under vmap, einsum here becomes batched tiny dots
+    # (or YNN reductions) that were most of a 2D iteration on the CPU
+    k = J.shape[-1]
+    pairs, terms = _normal_terms([J[:, a] for a in range(k)], r, w)
+    return _gn_solve(pairs, _sum_all(terms, (0,)), k, dim)
+
+
+def _fused_band(config: ICPConfig, dim: int) -> bool:
+    s = config.search
+    return dim == 2 and config.method == "p2plane" and isinstance(s, ScanWindow) and s.band
+
+
+def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig):
+    """Point-to-plane normal equations of a 2D scan pair with the band search, as one fused
+    pass over the (segment, beam) layout: transform, band match, residual, robust weight and the
+    sums are computed per point without materialising (N, 2) arrays (3-4x faster per iteration
+    on the CPU than matching, stacking and summing apart). Equal to :func:`_associate` +
+    :func:`_gn_step` up to summation order.
+
+    Returns (pairs, sums): the 6 entries of H and 3 of g (:func:`_normal_terms`), then the
+    number of inliers and the sum of their squared point distances.
+    """
+    c, s = T.rotation().unit_complex[0], T.rotation().unit_complex[1]
+    t = T.translation()
+    sx, sy = src.points[:, 0], src.points[:, 1]
+    x = c * sx - s * sy + t[0]
+    y = s * sx + c * sy + t[1]
+    # fields carried through the band's running minimum: the normal and the plane offset
+    # n . q of each target point (zero normal where it has none), so the residual is
+    # n . p - n . q and the matched point itself need not be carried
+    nok = tgt.normal_ok
+    tq = tgt.index.points
+    nx_t, ny_t = jnp.where(nok, tgt.normals[:, 0], 0.0), jnp.where(nok, tgt.normals[:, 1], 0.0)
+    fields = (nx_t, ny_t, nx_t * tq[:, 0] + ny_t * tq[:, 1])
+    r2 = sx * sx + sy * sy
+    qweight = jnp.where(r2 > 0, jax.lax.rsqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # loop-invariant
+    m = band_segments(
+        tgt.index, (x, y), src.mask, config.search, fields, with_index=False, with_points=False, qweight=qweight
+    )
+    S, L = m.d2.shape
+    xs, ys = to_segments(x, S, L), to_segments(y, S, L)  # with their gradient
+    nx, ny, nq = m.fields
+    maxd2 = params.max_correspondence_distance**2
+    inl = m.qmask & (m.d2 <= maxd2) & ((nx * nx + ny * ny) > 0)
+    r = nx * xs + ny * ys - nq
+    w = jnp.where(inl, robust_weight(config.kernel, r * r, params.kernel_scale), 0.0)
+    pairs, terms = _normal_terms([nx, ny, xs * ny - ys * nx], r, w)
+    # d2 (the band's squared distance) is not differentiated: rmse has no gradient here
+    extra = (inl.astype(x.dtype), jnp.where(inl, m.d2, 0.0))
+    return pairs, _sum_all(terms + extra, (0, 1))
 
 
 def _step_size(T: jaxlie.SE2 | jaxlie.SE3):
@@ -477,6 +552,119 @@ def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: IC
     return p, q, n, w, inl
 
 
+class _Problem(NamedTuple):
+    source: Cloud
+    target: PreparedTarget
+    params: ICPParams
+
+
+def _setup(source, target, init, config: ICPConfig, params):
+    """Normalise the arguments of :func:`icp`: (problem, T0)."""
+    source = Cloud(jnp.asarray(source.points), jnp.asarray(source.mask, bool))
+    pts = source.points
+    dim = pts.shape[-1]
+    dt = pts.dtype
+    if params is None:
+        params = _default_params(config, dt)
+    params = ICPParams(*(jnp.asarray(x, dt) for x in params))
+    if not isinstance(target, PreparedTarget):
+        target = prepare_target(Cloud(target.points.astype(dt), target.mask), config)
+    T0 = identity_like(dim, dt) if init is None else type(init)(jnp.asarray(init.parameters(), dt))
+    return _Problem(source, target, params), T0
+
+
+def _eps_need(config: ICPConfig, dim: int, dt):
+    eps = jnp.maximum(jnp.asarray(config.degeneracy_eps, dt), 100 * jnp.finfo(dt).eps)
+    need = _dof(dim) if config.method == "p2plane" else 3
+    return eps, need
+
+
+def _update(pb: _Problem, T, config: ICPConfig):
+    """One ICP iteration at T: (next T, converged-by-step-size, failed)."""
+    source, target, params = pb
+    dim = source.points.shape[-1]
+    dt = source.points.dtype
+    eps, need = _eps_need(config, dim, dt)
+    if _fused_band(config, dim):
+        pairs, sums = _band_p2plane_sums(source, target, T, params, config)
+        Ts, ok = _gn_solve(pairs, sums, 3, 2)
+        enough = sums[-2] >= need
+    else:
+        p, q, n, w, inl = _associate(source, target, T, params, config)
+        enough = jnp.sum(inl) >= need
+        if config.method == "p2p":
+            Ts, ok = _kabsch(p, q, w, eps)
+        else:
+            Ts, ok = _gn_step(p, q, n, w, dim, eps)
+    ok = ok & enough
+    Ts = type(Ts)(Ts.parameters().astype(dt))  # jaxlie may promote float32 under x64
+    ident = identity_like(dim, dt)
+    Ts = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), Ts, ident)
+    st, sr = _step_size(Ts)
+    small = (st < config.translation_eps) & (sr < config.rotation_eps)
+    Tn = normalize(Ts @ T)
+    return type(Tn)(Tn.parameters().astype(dt)), small & ok, ~ok
+
+
+class _LoopState(NamedTuple):
+    T: jaxlie.SE2 | jaxlie.SE3
+    it: Int[Array, ""]
+    conv: Bool[Array, ""]
+    bad: Bool[Array, ""]
+
+
+def _initial_state(T0) -> _LoopState:
+    return _LoopState(T0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
+
+
+def _iterate(pb: _Problem, state: _LoopState, config: ICPConfig, until: int) -> _LoopState:
+    """Iterate (``while_loop``) until converged, failed, or ``until`` iterations in all."""
+
+    def cond(c):
+        return (c.it < until) & ~c.conv & ~c.bad
+
+    def body(c):
+        Tn, small, bad = _update(pb, c.T, config)
+        Tn = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, b, a), Tn, c.T)
+        return _LoopState(Tn, c.it + 1, small, bad)
+
+    return jax.lax.while_loop(cond, body, state)
+
+
+def _finish(pb: _Problem, state: _LoopState, config: ICPConfig) -> ICPResult:
+    source, target, params = pb
+    T, iters, conv, bad = state
+    dim = source.points.shape[-1]
+    dt = source.points.dtype
+    eps, need = _eps_need(config, dim, dt)
+    nvalid = jnp.sum(source.mask)
+    if _fused_band(config, dim):
+        pairs, sums = _band_p2plane_sums(source, target, T, params, config)
+        info = _sym_matrix(pairs, sums, 3)
+        ninl = jnp.round(sums[-2]).astype(jnp.int32)
+        sum_d2 = sums[-1]
+    else:
+        p, q, n, w, inl = _associate(source, target, T, params, config)
+        info = _information(p, q, n, w, config.method)
+        ninl = jnp.sum(inl)
+        sum_d2 = jnp.sum(jnp.where(inl, jnp.sum((p - q) ** 2, -1), 0.0))
+    ev = jnp.linalg.eigvalsh(jax.lax.stop_gradient(info))
+    rank_bad = ~(ev[0] > eps * ev[-1])
+    rmse = _safe_norm(sum_d2 / jnp.maximum(ninl, 1).astype(dt))
+    fitness = ninl.astype(dt) / jnp.maximum(nvalid, 1).astype(dt)
+    degenerate = bad | rank_bad | (ninl < need)
+    return ICPResult(
+        transform=T,
+        fitness=fitness,
+        rmse=rmse,
+        iterations=iters,
+        converged=conv & ~degenerate,
+        information=info,
+        num_inliers=ninl.astype(jnp.int32),
+        degenerate=degenerate,
+    )
+
+
 def icp(
     source: Cloud,
     target: Cloud | PreparedTarget,
@@ -496,81 +684,40 @@ def icp(
     Returns:
         :class:`ICPResult`.
     """
-    source = Cloud(jnp.asarray(source.points), jnp.asarray(source.mask, bool))
-    pts = source.points
-    dim = pts.shape[-1]
-    dt = pts.dtype
-    if params is None:
-        params = _default_params(config, dt)
-    params = ICPParams(*(jnp.asarray(x, dt) for x in params))
-    if not isinstance(target, PreparedTarget):
-        target = prepare_target(Cloud(target.points.astype(dt), target.mask), config)
-    T0 = identity_like(dim, dt) if init is None else type(init)(jnp.asarray(init.parameters(), dt))
-    eps = jnp.maximum(jnp.asarray(config.degeneracy_eps, dt), 100 * jnp.finfo(dt).eps)
-    need = _dof(dim) if config.method == "p2plane" else 3
-
-    def update(T):
-        p, q, n, w, inl = _associate(source, target, T, params, config)
-        enough = jnp.sum(inl) >= need
-        if config.method == "p2p":
-            Ts, ok = _kabsch(p, q, w, eps)
-        else:
-            Ts, ok = _gn_step(p, q, n, w, dim, eps)
-        ok = ok & enough
-        Ts = type(Ts)(Ts.parameters().astype(dt))  # jaxlie may promote float32 under x64
-        ident = identity_like(dim, dt)
-        Ts = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), Ts, ident)
-        st, sr = _step_size(Ts)
-        small = (st < config.translation_eps) & (sr < config.rotation_eps)
-        Tn = normalize(Ts @ T)
-        return type(Tn)(Tn.parameters().astype(dt)), small & ok, ~ok
-
+    pb, T0 = _setup(source, target, init, config, params)
     if config.fixed_iterations:
 
-        def body(carry, _):
-            T, it, conv, bad = carry
-            Tn, small, badn = update(T)
-            Tn = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, b, a), Tn, T)
-            it = jnp.where(conv | bad, it, it + 1)
-            return (Tn, it, conv | (small & ~bad), bad | badn), None
+        def body(c, _):
+            Tn, small, badn = _update(pb, c.T, config)
+            Tn = jax.tree_util.tree_map(lambda a, b: jnp.where(c.bad, b, a), Tn, c.T)
+            it = jnp.where(c.conv | c.bad, c.it, c.it + 1)
+            return _LoopState(Tn, it, c.conv | (small & ~c.bad), c.bad | badn), None
 
-        init_c = (T0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
-        (T, iters, conv, bad), _ = jax.lax.scan(body, init_c, None, length=config.max_iterations)
+        state, _ = jax.lax.scan(body, _initial_state(T0), None, length=config.max_iterations)
     else:
+        state = _iterate(pb, _initial_state(T0), config, config.max_iterations)
+    return _finish(pb, state, config)
 
-        def cond(c):
-            _, it, conv, bad = c
-            return (it < config.max_iterations) & ~conv & ~bad
 
-        def wbody(c):
-            T, it, _, _ = c
-            Tn, small, bad = update(T)
-            Tn = jax.tree_util.tree_map(lambda a, b: jnp.where(bad, b, a), Tn, T)
-            return Tn, it + 1, small, bad
+_AUTO_STAGES = ((0.4, 1.0), (0.6, 0.75), (1.0, 0.5))
 
-        init_c = (T0, jnp.asarray(0, jnp.int32), jnp.asarray(False), jnp.asarray(False))
-        T, iters, conv, bad = jax.lax.while_loop(cond, wbody, init_c)
 
-    p, q, n, w, inl = _associate(source, target, T, params, config)
-    info = _information(p, q, n, w, config.method)
-    ev = jnp.linalg.eigvalsh(jax.lax.stop_gradient(info))
-    rank_bad = ~(ev[0] > eps * ev[-1])
-    ninl = jnp.sum(inl)
-    nvalid = jnp.sum(source.mask)
-    d2 = jnp.where(inl, jnp.sum((p - q) ** 2, -1), 0.0)
-    rmse = _safe_norm(jnp.sum(d2) / jnp.maximum(ninl, 1).astype(dt))
-    fitness = ninl.astype(dt) / jnp.maximum(nvalid, 1).astype(dt)
-    degenerate = bad | rank_bad | (ninl < need)
-    return ICPResult(
-        transform=T,
-        fitness=fitness,
-        rmse=rmse,
-        iterations=iters,
-        converged=conv & ~degenerate,
-        information=info,
-        num_inliers=ninl.astype(jnp.int32),
-        degenerate=degenerate,
-    )
+def _stage_plan(stages, config: ICPConfig, B: int):
+    """[(iterations until, capacity)] from ``stages`` (see :func:`icp_batch`)."""
+    if stages is None or config.fixed_iterations:
+        return [(config.max_iterations, B)]
+    if stages == "auto":
+        stages = _AUTO_STAGES if B >= 64 else ((1.0, 1.0),)
+    plan, last = [], 0
+    for frac_it, frac_cap in stages:
+        if not (0 < frac_it <= 1 and 0 < frac_cap <= 1):
+            raise ConfigError(f"icp_batch stages need fractions in (0, 1], got {stages!r}")
+        until = min(config.max_iterations, max(last + 1, int(np.ceil(frac_it * config.max_iterations))))
+        plan.append((until, max(1, min(B, int(np.ceil(frac_cap * B))))))
+        last = until
+    if last < config.max_iterations:
+        plan.append((config.max_iterations, plan[-1][1]))
+    return plan
 
 
 def icp_batch(
@@ -580,14 +727,24 @@ def icp_batch(
     config: ICPConfig = ICPConfig(),
     params: ICPParams | None = None,
     chunk: int | None = None,
+    stages="auto",
 ) -> ICPResult:
-    """:func:`icp` vmapped over a leading batch axis of every argument (config is shared).
+    """:func:`icp` over a leading batch axis of every argument (config is shared).
 
     ``params`` may be unbatched (shared) or batched (leading axis); ``inits`` None means identity.
+
+    Every pair's result equals :func:`icp` on it. Under ``vmap`` an iteration loop runs until
+    the slowest pair of the batch is done, so by default the batch is compacted as it goes
+    (``stages="auto"``): all pairs iterate up to 40 % of ``max_iterations``, then the pairs still
+    running are gathered into a batch of 75 % of the size and iterate to 60 %, then into one of
+    50 % to the end (more rounds of a stage run if more pairs are left than it holds). On the
+    Intel scan pairs a fifth of them never meet the stopping rule, and this does 25-30 % fewer
+    pair-iterations than the plain vmap. ``stages``: a sequence of (fraction of
+    ``max_iterations``, fraction of the batch), or None for the plain vmap (the right shape on
+    a GPU); ignored with ``fixed_iterations``.
+
     ``chunk``: when set (it must divide the batch), pairs are processed ``chunk`` at a time under
-    ``lax.map``: each chunk's iteration loop stops when its own pairs have converged, which is
-    faster on the CPU than one loop that runs until the slowest pair of the whole batch is done
-    (on a GPU the full vmap, ``chunk=None``, is the right shape).
+    ``lax.map`` (each chunk a plain vmap; ``stages`` is then not used).
     """
     dim = sources.points.shape[-1]
     B = sources.points.shape[0]
@@ -601,22 +758,46 @@ def icp_batch(
         params = _default_params(config, dt)
     p_axes = 0 if jnp.ndim(params.max_correspondence_distance) == 1 else None
 
-    def one(s, t, i, p):
-        return icp(s, t, i, config, p)
+    if chunk is not None and chunk < B:
+        if B % chunk:
+            raise ConfigError(f"chunk {chunk} must divide the batch size {B}")
+        vm = jax.vmap(lambda s, t, i, p: icp(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))
 
-    vm = jax.vmap(one, in_axes=(0, 0, 0, p_axes))
-    if chunk is None or chunk >= B:
+        def split(a):
+            return a.reshape((B // chunk, chunk) + a.shape[1:])
+
+        args = jax.tree_util.tree_map(split, (sources, targets, inits))
+        if p_axes == 0:
+            ps = jax.tree_util.tree_map(split, params)
+            out = jax.lax.map(lambda x: vm(*x[0], x[1]), (args, ps))
+        else:
+            out = jax.lax.map(lambda x: vm(*x, params), args)
+        return jax.tree_util.tree_map(lambda a: a.reshape((B,) + a.shape[2:]), out)
+
+    plan = _stage_plan(stages, config, B)
+    if config.fixed_iterations:
+        vm = jax.vmap(lambda s, t, i, p: icp(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))
         return vm(sources, targets, inits, params)
-    if B % chunk:
-        raise ConfigError(f"chunk {chunk} must divide the batch size {B}")
 
-    def split(a):
-        return a.reshape((B // chunk, chunk) + a.shape[1:])
+    pbs, T0s = jax.vmap(lambda s, t, i, p: _setup(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))(
+        sources, targets, inits, params
+    )
+    state = jax.vmap(_initial_state)(T0s)
+    run = jax.vmap(lambda pb, st, until: _iterate(pb, st, config, until), in_axes=(0, 0, None))
+    for until, cap in plan:
+        if cap >= B:
+            state = run(pbs, state, until)
+            continue
+        active = (state.it < until) & ~state.conv & ~state.bad
+        # the running pairs first; a pair that is done passes through a round unchanged
+        order = jnp.argsort(~active, stable=True).astype(jnp.int32)
+        rounds = (jnp.sum(active.astype(jnp.int32)) + cap - 1) // cap
 
-    args = jax.tree_util.tree_map(split, (sources, targets, inits))
-    if p_axes == 0:
-        ps = jax.tree_util.tree_map(split, params)
-        out = jax.lax.map(lambda x: vm(*x[0], x[1]), (args, ps))
-    else:
-        out = jax.lax.map(lambda x: vm(*x, params), args)
-    return jax.tree_util.tree_map(lambda a: a.reshape((B,) + a.shape[2:]), out)
+        def one_round(r, st, order=order, cap=cap, until=until):
+            idx = jax.lax.dynamic_slice(order, (jnp.minimum(r * cap, B - cap),), (cap,))
+            take = functools.partial(jax.tree_util.tree_map, lambda a: jnp.asarray(a)[idx])
+            new = run(take(pbs), take(st), until)
+            return jax.tree_util.tree_map(lambda a, b: a.at[idx].set(b), st, new)
+
+        state = jax.lax.fori_loop(0, rounds, one_round, state)
+    return jax.vmap(lambda pb, st: _finish(pb, st, config))(pbs, state)

@@ -31,10 +31,23 @@ __all__ = ["smallest_eigvec", "estimate_normals"]
 
 def _eig2_smallest(c: Float[Array, "... 2 2"]) -> Float[Array, "... 2"]:
     a, b, dd = c[..., 0, 0], c[..., 0, 1], c[..., 1, 1]
-    # principal axis angle; the normal is perpendicular
-    ok = (jnp.abs(b) + jnp.abs(a - dd)) > 0
-    phi = 0.5 * jnp.arctan2(jnp.where(ok, 2 * b, 0.0), jnp.where(ok, a - dd, 1.0))
-    return jnp.stack([-jnp.sin(phi), jnp.cos(phi)], -1)
+    return jnp.stack(_normal2(a, b, dd), -1)
+
+
+def _normal2(a, b, dd):
+    """Unit normal (-sin phi, cos phi) of the principal axis at angle phi = atan2(2b, a - d) / 2
+    of [[a, b], [b, d]], from half-angle formulas (square roots only: no atan2/sin/cos, which
+    cost most of the 2D normal estimation on the CPU). cos phi >= 0; sin phi takes the sign of b
+    (phi = pi/2 when b = 0 and a < d). Isotropic input gives (0, 1) as the atan2 form does."""
+    u, v = a - dd, 2.0 * b
+    h2 = u * u + v * v
+    ok = h2 > 0
+    h = jnp.sqrt(jnp.where(ok, h2, 1.0))
+    c2 = jnp.where(ok, u / h, 1.0)  # cos(2 phi)
+    cp = jnp.sqrt(jnp.maximum(0.5 * (1.0 + c2), 0.0))
+    sp = jnp.sqrt(jnp.maximum(0.5 * (1.0 - c2), 0.0))
+    sp = jnp.where(v < 0, -sp, sp)
+    return -sp, cp
 
 
 def _eig3_smallest(a: Float[Array, "... 3 3"]) -> Float[Array, "... 3"]:
@@ -116,26 +129,32 @@ def _cell_block_covariance(pts, mask, search: VoxelHash):
     return _chunked(one, pts, search.chunk)
 
 
-def _beam_covariance(pts, mask, search: ScanWindow):
-    """Covariance of beams i-h..i+h (static shifts) closer than normal_radius to beam i."""
+def _beam_normals(pts, mask, search: ScanWindow):
+    """PCA normals of beams i-h..i+h (static shifts) closer than normal_radius to beam i.
+
+    The moments are accumulated over the 2h + 1 shifts as elementwise sums (no (M, 2h + 1)
+    stacks), and the normal comes from :func:`_normal2`: one fused pass per scan.
+    Returns (normals (M, 2), neighbour count (M,)).
+    """
     m = pts.shape[0]
     h = search.half_width
     big = 1.0e6
-    px = jnp.pad(jnp.where(mask, pts[:, 0], big), (h, h), constant_values=big)
-    py = jnp.pad(jnp.where(mask, pts[:, 1], big), (h, h), constant_values=big)
-    xs = jnp.stack([px[k : k + m] for k in range(2 * h + 1)], -1) - pts[:, 0, None]
-    ys = jnp.stack([py[k : k + m] for k in range(2 * h + 1)], -1) - pts[:, 1, None]
-    ok = (xs * xs + ys * ys) <= search.normal_radius**2
-    w = ok.astype(pts.dtype)
-    xs, ys = jnp.where(ok, xs, 0.0), jnp.where(ok, ys, 0.0)
-    cnt = jnp.sum(w, -1)
+    x0, y0 = pts[:, 0], pts[:, 1]
+    px = jnp.pad(jnp.where(mask, x0, big), (h, h), constant_values=big)
+    py = jnp.pad(jnp.where(mask, y0, big), (h, h), constant_values=big)
+    r2 = search.normal_radius**2
+    cnt = sx = sy = sxx = sxy = syy = 0.0
+    for k in range(2 * h + 1):
+        xs, ys = px[k : k + m] - x0, py[k : k + m] - y0
+        ok = (xs * xs + ys * ys) <= r2
+        xs, ys = jnp.where(ok, xs, 0.0), jnp.where(ok, ys, 0.0)
+        cnt = cnt + ok.astype(pts.dtype)
+        sx, sy = sx + xs, sy + ys
+        sxx, sxy, syy = sxx + xs * xs, sxy + xs * ys, syy + ys * ys
     inv = 1.0 / jnp.maximum(cnt, 1.0)
-    mx, my = jnp.sum(xs, -1) * inv, jnp.sum(ys, -1) * inv
-    cxx = jnp.sum(xs * xs, -1) * inv - mx * mx
-    cxy = jnp.sum(xs * ys, -1) * inv - mx * my
-    cyy = jnp.sum(ys * ys, -1) * inv - my * my
-    cov = jnp.stack([jnp.stack([cxx, cxy], -1), jnp.stack([cxy, cyy], -1)], -2)
-    return cov, cnt
+    mx, my = sx * inv, sy * inv
+    nx, ny = _normal2(sxx * inv - mx * mx, sxy * inv - mx * my, syy * inv - my * my)
+    return jnp.stack([nx, ny], -1), cnt
 
 
 def estimate_normals(
@@ -167,7 +186,9 @@ def estimate_normals(
     if isinstance(search, VoxelHash):
         cov, cnt = _cell_block_covariance(pts, mask, search)
     elif isinstance(search, ScanWindow):
-        cov, cnt = _beam_covariance(pts, mask, search)
+        n, cnt = _beam_normals(pts, mask, search)
+        ok = mask & (cnt >= points.shape[-1])
+        return jnp.where(ok[:, None], n, 0.0), ok
     else:
         nb, valid = k_nearest(index, pts, k, search)
         w = valid.astype(pts.dtype)

@@ -177,6 +177,85 @@ def test_2d_scan_window_batched_equals_per_pair(scan_pairs):
         assert _pose_err(r1.transform, Ts[k]) < 1e-6
 
 
+def test_staged_batch_equals_per_pair_and_plain_vmap():
+    """``icp_batch`` compacts the running pairs into smaller batches as it goes (``stages``);
+    every pair's result must equal the single-pair ``icp`` and the plain vmap. Capacity 2 of 8
+    forces several rounds of a stage. The fused band point-to-plane path is the one under test
+    (scan_config's default search)."""
+    tgt = _scan()
+    rng = np.random.default_rng(7)
+    motions = [(0, 0, 0), (0.01, 0, 0.002), (0.1, 0.05, 0.02), (0.3, -0.2, 0.1), (0.5, 0.3, 0.25),
+               (-0.4, 0.2, -0.2), (0.2, 0.1, -0.15), (0.6, -0.3, 0.3)]  # fmt: skip
+    Ts = [jaxlie.SE2.from_xy_theta(*m) for m in motions]
+    srcs = np.stack([np.asarray(T.inverse().apply(jnp.asarray(tgt))) for T in Ts])
+    srcs = srcs + rng.normal(0, 0.03, srcs.shape)
+    B = len(Ts)
+    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], max_iterations=12, translation_eps=1e-8, rotation_eps=1e-8)
+    mask = np.ones((B, N2), bool)
+    tg = np.broadcast_to(tgt, srcs.shape)
+
+    def batch(stages):
+        return jax.jit(lambda s, t: icp_batch(Cloud(s, mask), Cloud(t, mask), None, cfg, stages=stages))(srcs, tg)
+
+    staged = batch(((0.25, 1.0), (0.5, 0.25), (0.75, 0.5), (1.0, 0.25)))
+    plain = batch(None)
+    its = np.asarray(staged.iterations)
+    assert len(set(its.tolist())) >= 4 and its.max() == 12, its  # measured [4 4 4 5 12 6 5 7]
+    for a, b in zip(jax.tree_util.tree_leaves(staged), jax.tree_util.tree_leaves(plain), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    one = jax.jit(lambda s, t: icp(Cloud(s, mask[0]), Cloud(t, mask[0]), None, cfg))
+    for k in range(B):
+        r1 = one(srcs[k], tgt)
+        np.testing.assert_allclose(np.asarray(staged.transform.parameters()[k]), np.asarray(r1.transform.parameters()), atol=1e-12)
+        assert int(staged.iterations[k]) == int(r1.iterations)
+        assert bool(staged.converged[k]) == bool(r1.converged)
+    with pytest.raises(ConfigError):
+        icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg, stages=((0.5, 1.5),))
+
+
+def test_fused_band_normal_equations_equal_numpy():
+    """The fused 2D band pass (transform, band match, residual, weights, sums in one loop) gives
+    the point-to-plane normal equations that NumPy builds from the matches ``band_match``
+    returns (its correspondences are checked against a KD-tree in test_neighbors)."""
+    from jaxslam.registration.icp import (
+        PreparedTarget,
+        _band_p2plane_sums,
+        _default_params,
+        _sym_matrix,
+        prepare_target,
+    )
+    from jaxslam.registration.neighbors import band_match
+
+    tgt = _scan()
+    rng = np.random.default_rng(3)
+    src = np.asarray(T2.inverse().apply(jnp.asarray(tgt))) + rng.normal(0, 0.01, tgt.shape)
+    mask = np.ones(N2, bool)
+    mask[20:26] = False
+    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], max_correspondence_distance=0.3, kernel="cauchy", kernel_scale=0.05)
+    tg = prepare_target(Cloud(jnp.asarray(tgt), jnp.asarray(mask)), cfg)
+    assert isinstance(tg, PreparedTarget)
+    params = _default_params(cfg, jnp.float64)
+    for T in (jaxlie.SE2.identity(), jaxlie.SE2.from_xy_theta(0.1, -0.03, 0.02)):
+        sums = jax.jit(lambda s, T=T: _band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1])(
+            jnp.asarray(src)
+        )
+        H = np.asarray(_sym_matrix([(a, b) for a in range(3) for b in range(a, 3)], sums, 3))
+        g = np.asarray(jnp.stack(sums[6:9]))
+        p = np.asarray(T.apply(jnp.asarray(src)))
+        j, d2, _, _ = band_match(tg.index, jnp.asarray(p), jnp.asarray(mask), cfg.search)
+        j, d2 = np.asarray(j), np.asarray(d2)
+        n = np.asarray(tg.normals)[j]
+        q = tgt[j]
+        inl = mask & (d2 <= 0.3**2) & np.asarray(tg.normal_ok)[j]
+        r = np.sum(n * (p - q), -1)
+        w = np.where(inl, 1.0 / (1.0 + r**2 / 0.05**2), 0.0)
+        J = np.concatenate([n, (p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0])[:, None]], -1)
+        np.testing.assert_allclose(H, (J * w[:, None]).T @ J, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(g, J.T @ (w * r), rtol=1e-10, atol=1e-12)
+        assert float(sums[-2]) == inl.sum() > 100
+        np.testing.assert_allclose(float(sums[-1]), np.sum(np.where(inl, d2, 0.0)), rtol=1e-12)
+
+
 def test_robust_weights_match_formulas():
     e = np.linspace(0, 3, 31)
     k = 0.7

@@ -165,3 +165,49 @@ def test_segmented_band_follows_parallax_and_carries_fields():
         agree[seg] = np.mean(found & (j == j_ref))
     assert agree[15] > 0.85, agree  # measured 0.91 (misses: the segments that straddle the step)
     assert agree[0] < 0.5, agree  # measured 0.24: the single band loses one side of the scan
+
+
+@pytest.mark.parametrize("segment_beams", [0, 15])
+def test_band_beyond_the_scan_edge_finds_nothing_there(segment_beams):
+    """A large rotation puts part of the queries' bands beyond the target scan (the pads are
+    one band wide, a band entirely outside lands on a pad). With the queries exactly on rotated
+    target points, every query whose bearing stays inside the target's field of view is matched
+    to its own point (distance 0); one whose whole band is beyond the scan is not found; one
+    whose band straddles the edge gets the nearest point of the part inside."""
+    from jaxslam.registration.neighbors import band_match
+
+    n = 180
+    inc = np.pi / n
+    ang = -np.pi / 2 + inc * np.arange(n)
+    tgt = 4.0 * np.stack([np.cos(ang), np.sin(ang)], -1)  # a circle: rotations map beams onto beams
+    for beams in (40, -40, 100, -100, 170):
+        th = beams * inc
+        R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        q = tgt @ R.T  # query i sits on target beam i + beams
+        s = ScanWindow(ang[0], inc, half_width=4, band=True, segment_beams=segment_beams)
+        idx = build_index(jnp.asarray(tgt), jnp.ones(n, bool), s)
+        j, d2, _, _ = band_match(idx, jnp.asarray(q), jnp.ones(n, bool), s)
+        j, d2 = np.asarray(j), np.asarray(d2)
+        own = np.arange(n) + beams  # the target beam each query sits on
+        inside = (own >= 0) & (own < n)
+        outside = (own + 4 < 0) | (own - 4 >= n)  # the whole band beyond the scan
+        found = np.isfinite(d2)
+        np.testing.assert_array_equal(j[inside], own[inside])
+        np.testing.assert_allclose(d2[inside], 0.0, atol=1e-24)
+        assert not found[outside].any()
+        edge = ~inside & ~outside  # part of the band inside: the nearest of that part
+        assert found[edge].all() and np.all(np.abs(j[edge] - own[edge]) <= 4)
+        np.testing.assert_allclose(d2[edge], np.sum((tgt[j[edge]] - q[edge]) ** 2, -1), rtol=1e-12)
+        assert outside.sum() > 0 or abs(beams) < 100
+
+
+def test_band_atan2_polynomial_matches_numpy():
+    from jaxslam.registration.neighbors import _atan2
+
+    y = np.concatenate([RNG.normal(size=2000), [0.0, 0.0, 1.0, -1.0, 0.0, 1e-300, -3.0]])
+    x = np.concatenate([RNG.normal(size=2000), [1.0, -1.0, 0.0, 0.0, 0.0, -1.0, -3.0]])
+    got = np.asarray(_atan2(jnp.asarray(y), jnp.asarray(x)))
+    ref = np.arctan2(y, x)
+    ref[(y == 0) & (x == 0)] = 0.0
+    err = np.abs((got - ref + np.pi) % (2 * np.pi) - np.pi)
+    assert err.max() < 2e-5, err.max()
