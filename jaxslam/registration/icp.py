@@ -470,7 +470,7 @@ def _fused_band(config: ICPConfig, dim: int) -> bool:
     return dim == 2 and config.method == "p2plane" and isinstance(s, ScanWindow) and s.band
 
 
-def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig):
+def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, points=False):
     """Point-to-plane normal equations of a 2D scan pair with the band search, as one fused
     pass over the (segment, beam) layout: transform, band match, residual, robust weight and the
     sums are computed per point without materialising (N, 2) arrays (3-4x faster per iteration
@@ -478,7 +478,9 @@ def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, co
     :func:`_gn_step` up to summation order.
 
     Returns (pairs, sums): the 6 entries of H and 3 of g (:func:`_normal_terms`), then the
-    number of inliers and the sum of their squared point distances.
+    number of inliers and the sum of their squared point distances (differentiable with respect
+    to the source points when ``points``: the matched points are then carried as well, two more
+    selects per candidate, which the iterations do without).
     """
     c, s = T.rotation().unit_complex[0], T.rotation().unit_complex[1]
     t = T.translation()
@@ -495,7 +497,7 @@ def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, co
     r2 = sx * sx + sy * sy
     qweight = jnp.where(r2 > 0, jax.lax.rsqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # loop-invariant
     m = band_segments(
-        tgt.index, (x, y), src.mask, config.search, fields, with_index=False, with_points=False, qweight=qweight
+        tgt.index, (x, y), src.mask, config.search, fields, with_index=False, with_points=points, qweight=qweight
     )
     S, L = m.d2.shape
     xs, ys = to_segments(x, S, L), to_segments(y, S, L)  # with their gradient
@@ -505,8 +507,8 @@ def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, co
     r = nx * xs + ny * ys - nq
     w = jnp.where(inl, robust_weight(config.kernel, r * r, params.kernel_scale), 0.0)
     pairs, terms = _normal_terms([nx, ny, xs * ny - ys * nx], r, w)
-    # d2 (the band's squared distance) is not differentiated: rmse has no gradient here
-    extra = (inl.astype(x.dtype), jnp.where(inl, m.d2, 0.0))
+    d2 = (xs - m.px) ** 2 + (ys - m.py) ** 2 if points else m.d2  # m.d2 carries no gradient
+    extra = (inl.astype(x.dtype), jnp.where(inl, d2, 0.0))
     return pairs, _sum_all(terms + extra, (0, 1))
 
 
@@ -639,7 +641,7 @@ def _finish(pb: _Problem, state: _LoopState, config: ICPConfig) -> ICPResult:
     eps, need = _eps_need(config, dim, dt)
     nvalid = jnp.sum(source.mask)
     if _fused_band(config, dim):
-        pairs, sums = _band_p2plane_sums(source, target, T, params, config)
+        pairs, sums = _band_p2plane_sums(source, target, T, params, config, points=True)
         info = _sym_matrix(pairs, sums, 3)
         ninl = jnp.round(sums[-2]).astype(jnp.int32)
         sum_d2 = sums[-1]

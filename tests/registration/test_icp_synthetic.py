@@ -312,11 +312,12 @@ def test_gradient_wrt_source_points_2d_p2plane_matches_fd():
 
     @jax.jit
     def f(s):
-        T = icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg).transform
-        return jnp.concatenate([T.translation(), T.rotation().as_radians()[None]])
+        r = icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg)
+        T = r.transform
+        return jnp.concatenate([T.translation(), T.rotation().as_radians()[None], r.rmse[None]])
 
     J = _fd_check(f, src, [(0, 0), (10, 1), (90, 0), (150, 1)])
-    assert np.abs(J).max() > 0  # the transform does depend on the source points
+    assert np.abs(J[:3]).max() > 0 and np.abs(J[3]).max() > 0  # transform and rmse depend on them
 
 
 def test_gradient_wrt_source_points_3d_p2p_svd_matches_fd():
