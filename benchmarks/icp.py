@@ -72,6 +72,7 @@ def _err3(T, gt):
 
 
 def bench_3d(reps):
+    reps = max(reps, 7)  # every call here is < 0.2 s: medians of at least 7 even in --quick
     import small_gicp
 
     a = read_kitti_bin(data_path("lidar", "kitti00", "000094.bin")).points
@@ -216,7 +217,8 @@ def bench_2d(reps, n_pairs=1024, quick=False):
                 Cloud(s, a), Cloud(t, b), None, cfg, chunk=chunk
             )
         )
-        t, r = _median_time(lambda f=f: jax.block_until_ready(f(src_d, sm_d, tgt_d, tm_d)), reps)
+        # one call is ~0.1 s: a median of at least 7 even in --quick
+        t, r = _median_time(lambda f=f: jax.block_until_ready(f(src_d, sm_d, tgt_d, tm_d)), max(reps, 7))
         est = np.concatenate(
             [
                 np.asarray(r.transform.translation()),
@@ -248,7 +250,7 @@ def bench_2d(reps, n_pairs=1024, quick=False):
                 its.append(r.iterations)
             return np.asarray(res), np.asarray(its)
 
-        t, (est, its) = _median_time(loop, max(1, reps // 2))
+        t, (est, its) = _median_time(loop, 3 if quick else max(1, reps // 2))
         sg_rate[th] = (n_sg / t, _err2(est, gt[:n_sg]))
         rows.append(
             (

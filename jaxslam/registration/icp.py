@@ -154,7 +154,7 @@ class ICPConfig:
                         f"invalid VoxelHash {s!r} (cell_size > 0, capacity >= 1, block 2 or odd)"
                     )
             if isinstance(s, ScanWindow) and (
-                not s.angle_increment > 0 or s.half_width < 0 or s.segment_beams < 0
+                not s.angle_increment > 0 or s.half_width < 0 or s.segment_beams < 0 or s.shift_stride < 1
             ):
                 raise ConfigError(f"invalid ScanWindow {s!r}")
             if isinstance(s, BruteForce) and s.chunk < 1:
