@@ -706,7 +706,7 @@ _AUTO_STAGES = ((0.4, 1.0), (0.6, 0.75), (1.0, 0.5))
 
 def _stage_plan(stages, config: ICPConfig, B: int):
     """[(iterations until, capacity)] from ``stages`` (see :func:`icp_batch`)."""
-    if stages is None or config.fixed_iterations:
+    if stages is None:
         return [(config.max_iterations, B)]
     if stages == "auto":
         stages = _AUTO_STAGES if B >= 64 else ((1.0, 1.0),)
@@ -759,11 +759,11 @@ def icp_batch(
     if params is None:
         params = _default_params(config, dt)
     p_axes = 0 if jnp.ndim(params.max_correspondence_distance) == 1 else None
+    vm = jax.vmap(lambda s, t, i, p: icp(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))
 
     if chunk is not None and chunk < B:
         if B % chunk:
             raise ConfigError(f"chunk {chunk} must divide the batch size {B}")
-        vm = jax.vmap(lambda s, t, i, p: icp(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))
 
         def split(a):
             return a.reshape((B // chunk, chunk) + a.shape[1:])
@@ -776,10 +776,9 @@ def icp_batch(
             out = jax.lax.map(lambda x: vm(*x, params), args)
         return jax.tree_util.tree_map(lambda a: a.reshape((B,) + a.shape[2:]), out)
 
-    plan = _stage_plan(stages, config, B)
-    if config.fixed_iterations:
-        vm = jax.vmap(lambda s, t, i, p: icp(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))
+    if config.fixed_iterations:  # every pair runs every iteration: nothing to compact
         return vm(sources, targets, inits, params)
+    plan = _stage_plan(stages, config, B)
 
     pbs, T0s = jax.vmap(lambda s, t, i, p: _setup(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))(
         sources, targets, inits, params

@@ -353,7 +353,6 @@ class BandMatch(NamedTuple):
 
     Attributes:
         d2: squared distance to the best candidate (a huge value where none was valid).
-        qx, qy: the queries (zero-padded to S * L).
         qmask: valid queries (False in the padding).
         px, py: the matched target point (None when not asked for).
         fields: the matched per-target fields (each (S, L) or (S, L, k)).
@@ -361,8 +360,6 @@ class BandMatch(NamedTuple):
     """
 
     d2: Array
-    qx: Array
-    qy: Array
     qmask: Array
     px: Array
     py: Array
@@ -469,7 +466,7 @@ def band_segments(
         j = base[:, None] + jnp.arange(L, dtype=jnp.int32)[None, :] + sft[:, None] - w + best_k
     if not with_points:
         px = py = None
-    return BandMatch(best, x, y, qmask, px, py, tuple(out_f), j)
+    return BandMatch(best, qmask, px, py, tuple(out_f), j)
 
 
 def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
