@@ -4,7 +4,8 @@
     same points go to small_gicp), 1 m maximum correspondence distance for everyone. Our
     point-to-plane ICP (``lidar_config``) vs small_gicp ICP, PLANE_ICP and GICP with 1 and 2
     threads: time (median of several runs, compilation excluded) and error against the KITTI
-    ground truth.
+    ground truth. Our GICP (``lidar_config(0.25, "gicp")``: small_gicp's algorithm with the
+    exact neighbour search) is timed too (median of 3), against small_gicp GICP.
 (b) 2D batch: 1024 consecutive Intel scan pairs (the log has 909; pairs 0..114 are used twice) in
     one vmapped call, identity initial guess, vs small_gicp ICP looped over the same pairs
     (points with z = 0; the faster of 1 and 2 threads). Pairs per second and error against the
@@ -109,9 +110,23 @@ def bench_3d(reps):
             int(r.iterations),
         )
     ]
+    # GICP (small_gicp's algorithm, exact neighbour search): each call takes seconds, so 3 calls
+    gcfg = lidar_config(0.25, "gicp")
+    gprep = jax.jit(lambda t, m: prepare_target(Cloud(t, m), gcfg))
+    galign = jax.jit(lambda s, m, tg: icp(Cloud(s, m), tg, None, gcfg))
+
+    def ours_gicp():
+        return jax.block_until_ready(galign(B.points, B.mask, gprep(A.points, A.mask)))
+
+    ours_gicp()
+    t_gicp, rg = _median_time(ours_gicp, 3)
+    gtg = jax.block_until_ready(gprep(A.points, A.mask))
+    t_galign, _ = _median_time(lambda: jax.block_until_ready(galign(B.points, B.mask, gtg)), 3)
+    e_gicp = _err3(np.asarray(rg.transform.as_matrix()), gt)
+    rows.append(("jaxslam gicp (target covariances+index + align)", t_gicp, t_galign, e_gicp, int(rg.iterations)))
     tp = np.asarray(A.points)[np.asarray(A.mask)]
     sp = np.asarray(B.points)[np.asarray(B.mask)]
-    sg = {}
+    sg, sg_T = {}, {}
     for kind in ("ICP", "PLANE_ICP", "GICP"):
         for th in (1, 2):
 
@@ -156,6 +171,7 @@ def bench_3d(reps):
                 )
             )
             sg[(kind, th)] = (t_tgt + t_al, t_al, e)
+            sg_T[kind] = np.asarray(res.T_target_source)
     print(f"\n(a) 3D KITTI 95->94, 0.25 m voxels ({len(sp)} / {len(tp)} points), max corr. 1 m; "
           f"our voxel downsampling of both scans {t_ds * 1e3:.1f} ms")  # fmt: skip
     print(
@@ -166,6 +182,11 @@ def bench_3d(reps):
     best_icp = min(sg[("ICP", 1)][0], sg[("ICP", 2)][0])
     print(
         f"ratio small_gicp ICP (best threads) / ours, total: {best_icp / t_ours:.2f} (> 1: we are faster)"
+    )
+    best_gicp = min(sg[("GICP", 1)][0], sg[("GICP", 2)][0])
+    print(
+        f"ratio small_gicp GICP (best threads) / our gicp, total: {best_gicp / t_gicp:.3f}; "
+        f"our gicp vs small_gicp GICP result: {_err3(np.asarray(rg.transform.as_matrix()), sg_T['GICP'])[0] * 100:.4f} cm"
     )
     return {
         "kitti_ours_ms": t_ours * 1e3,
@@ -178,6 +199,10 @@ def bench_3d(reps):
         * 1e3,
         "kitti_small_gicp_gicp_ms": min(sg[("GICP", 1)][0], sg[("GICP", 2)][0]) * 1e3,
         "kitti_ratio_vs_small_gicp_icp": best_icp / t_ours,
+        "kitti_ours_gicp_ms": t_gicp * 1e3,
+        "kitti_ours_gicp_err_cm": e_gicp[0] * 100,
+        "kitti_ours_gicp_err_deg": e_gicp[1],
+        "kitti_gicp_ratio_vs_small_gicp_gicp": best_gicp / t_gicp,
     }
 
 

@@ -17,7 +17,13 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("icp", help="register two point clouds (ICP, 2D/3D)")
     p.add_argument("source", help="source cloud (.bin KITTI, .ply, .pcd)")
     p.add_argument("target", help="target cloud (.bin KITTI, .ply, .pcd)")
-    p.add_argument("--method", choices=["p2p", "p2plane"], default="p2plane")
+    p.add_argument(
+        "--method",
+        choices=["p2p", "p2plane", "gicp"],
+        default="p2plane",
+        help="p2plane (default: fast, meets KITTI 2 cm / 0.05 deg at 0.25 m), gicp (small_gicp's GICP: "
+        "exact neighbour search, slower), p2p",
+    )
     p.add_argument("--voxel", type=float, default=0.25, help="downsampling voxel (m)")
     p.add_argument(
         "--max-distance", type=float, default=1.0, help="max correspondence distance (m)"

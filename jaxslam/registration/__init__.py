@@ -35,6 +35,7 @@ from jaxslam.registration.neighbors import (
     ScanWindow,
     VoxelHash,
     build_index,
+    k_nearest,
     nearest,
 )
 from jaxslam.registration.normals import estimate_normals
@@ -70,6 +71,7 @@ __all__ = [
     "NeighborIndex",
     "build_index",
     "nearest",
+    "k_nearest",
     "estimate_normals",
     "OdometryConfig",
     "OdometryInfo",

@@ -10,6 +10,11 @@ distance, weights the rest with a robust kernel, and updates the transform:
   products; 3D: SVD of the 3x3 cross-covariance), minimising ``sum w |T p - q|^2``.
 - ``method="p2plane"``: one Gauss-Newton step on ``sum w (n . (T p - q))^2`` with target normals
   from nearest-neighbour PCA, the update applied on the left, ``T <- exp(delta) T``.
+- ``method="gicp"``: generalized ICP (Segal et al. 2009), one Gauss-Newton step on
+  ``sum w r' (C_q + R C_p R')^-1 r`` with ``r = T p - q``, where each point's covariance is its
+  local plane, ``C = I - (1 - eps) n n'`` (eigenvalues 1 along the plane and ``eps`` along the
+  normal of its ``normal_k`` nearest neighbours: small_gicp's and fast_gicp's regularisation;
+  ``C = I`` where a point has fewer than d neighbours).
 
 It stops when the step's translation and rotation are below ``translation_eps`` / ``rotation_eps``
 (converged) or after ``max_iterations``. The function is pure, so ``jit``, ``vmap`` (the normal way
@@ -62,7 +67,7 @@ __all__ = [
     "scan_config",
 ]
 
-_METHODS = ("p2p", "p2plane")
+_METHODS = ("p2p", "p2plane", "gicp")
 _KERNELS = ("none", "huber", "cauchy", "geman_mcclure")
 
 
@@ -83,8 +88,9 @@ class PreparedTarget(NamedTuple):
 
     Attributes:
         index: the neighbour-search structure of the target points.
-        normals: (M, d) unit normals (zeros when not computed).
-        normal_ok: (M,) True where the normal is valid (all valid points for p2p).
+        normals: (M, d) unit normals (zeros when not computed; for gicp, zeros where a point's
+            covariance is the identity).
+        normal_ok: (M,) True where the normal is valid (all valid points for p2p and gicp).
     """
 
     index: NeighborIndex
@@ -97,7 +103,8 @@ class ICPConfig:
     """Static ICP configuration (hashable: use it as a static argument).
 
     Attributes:
-        method: ``"p2p"`` (point-to-point, Kabsch) or ``"p2plane"`` (point-to-plane, Gauss-Newton).
+        method: ``"p2p"`` (point-to-point, Kabsch), ``"p2plane"`` (point-to-plane, Gauss-Newton)
+            or ``"gicp"`` (generalized ICP, Gauss-Newton on plane covariances of both clouds).
         kernel: robust kernel ``"none"``, ``"huber"``, ``"cauchy"`` or ``"geman_mcclure"``.
         max_iterations: iteration cap.
         translation_eps: convergence threshold on the step's translation (metres).
@@ -105,10 +112,13 @@ class ICPConfig:
         max_correspondence_distance: default of ``ICPParams.max_correspondence_distance`` (m).
         kernel_scale: default of ``ICPParams.kernel_scale`` (metres).
         search: neighbour search (:class:`BruteForce`, :class:`ScanWindow`, :class:`VoxelHash`).
-        normal_k: neighbours used for PCA normals (p2plane).
-        normal_search: search used for the normals (None: the same as ``search``). A VoxelHash
-            normal search uses every point of the 2^d cells around a point (see
-            :func:`~jaxslam.registration.normals.estimate_normals`).
+        normal_k: neighbours used for PCA normals (p2plane) and for the covariances (gicp: the
+            ``normal_k`` nearest points, as small_gicp's ``num_neighbors``).
+        normal_search: search used for the normals (None: the same as ``search``). For p2plane
+            a VoxelHash normal search uses every point of the 2^d cells around a point (see
+            :func:`~jaxslam.registration.normals.estimate_normals`); for gicp it gives the
+            candidates of the ``normal_k`` nearest points (exact with ``VoxelHash(exact=True)``).
+        gicp_epsilon: gicp: the covariance's eigenvalue along a point's normal (the others 1).
         fixed_iterations: run exactly ``max_iterations`` iterations with ``lax.scan`` so that
             reverse-mode differentiation works (the convergence flag is still reported).
         degeneracy_eps: the problem is degenerate when the smallest eigenvalue of the
@@ -127,6 +137,7 @@ class ICPConfig:
     normal_search: SearchConfig | None = field(default_factory=lambda: VoxelHash(cell_size=1.0))
     fixed_iterations: bool = False
     degeneracy_eps: float = 1e-9
+    gicp_epsilon: float = 1e-3
 
     def __post_init__(self):
         if self.method not in _METHODS:
@@ -138,7 +149,7 @@ class ICPConfig:
         for name in ("translation_eps", "rotation_eps", "degeneracy_eps"):
             if not float(getattr(self, name)) >= 0:
                 raise ConfigError(f"ICPConfig.{name} must be >= 0, got {getattr(self, name)}")
-        for name in ("max_correspondence_distance", "kernel_scale"):
+        for name in ("max_correspondence_distance", "kernel_scale", "gicp_epsilon"):
             if not float(getattr(self, name)) > 0:
                 raise ConfigError(f"ICPConfig.{name} must be > 0, got {getattr(self, name)}")
         if self.normal_k < 3:
@@ -187,6 +198,8 @@ class ICPResult(NamedTuple):
         information: (3, 3) or (6, 6) Gauss-Newton information ``sum w J^T J`` at the final
             transform, for unit residual variance, in jaxlie's left-perturbation tangent order
             (translation then rotation). Divide by a residual variance (m^2) for a pose-graph edge.
+            For gicp: ``sum w J^T M J`` with the pairs' Mahalanobis matrices M (unitless
+            covariances; the same scaling applies).
         num_inliers: number of inlier pairs at the final transform.
         degenerate: too few inliers or a rank-deficient information.
     """
@@ -214,7 +227,29 @@ def lidar_config(
     exact within ``voxel_size``. Normals: every point of the 2^d cells of ``4 * voxel_size``
     around a point. This is the default of ``jaxslam icp``; on the KITTI pair it meets 2 cm /
     0.05 deg.
+
+    ``method="gicp"`` reproduces small_gicp's GICP: exact nearest neighbours at any distance
+    (``VoxelHash(exact=True)``) for the correspondences and for the covariances of each point's
+    10 nearest points, ``gicp_epsilon`` 1e-3. One index serves both: cells 3 voxels wide, so
+    that a cell aligned with the voxel grid holds at most 27 voxel centroids and its bucket
+    never drops one (only hash collisions can fill it: 4 buckets per point keep them rare). It
+    is exact but not fast: the KNN of sparse far-field points falls back to brute force
+    (``benchmarks/icp.py``: ~100x small_gicp's GICP time on the KITTI pair).
     """
+    if method == "gicp":
+        grid = VoxelHash(cell_size=3 * voxel_size, capacity=27, block=3, load=4.0, exact=True)
+        kw = dict(
+            method=method,
+            max_correspondence_distance=max_correspondence_distance,
+            search=grid,
+            normal_search=grid,
+            normal_k=10,
+            max_iterations=30,
+            translation_eps=1e-4,
+            rotation_eps=1e-4,
+        )
+        kw.update(overrides)
+        return ICPConfig(**kw)
     kw = dict(
         method=method,
         max_correspondence_distance=max_correspondence_distance,
@@ -320,17 +355,25 @@ def robust_weight(kernel: str, e2: Float[Array, ...], scale) -> Float[Array, ...
 
 
 def prepare_target(target: Cloud, config: ICPConfig) -> PreparedTarget:
-    """Build the target's neighbour index (and normals for ``p2plane``) once."""
+    """Build the target's neighbour index (and normals for ``p2plane`` / ``gicp``) once."""
     target = Cloud(jnp.asarray(target.points), jnp.asarray(target.mask, bool))
     pts = target.points
     index = build_index(pts, target.mask, config.search)
-    if config.method == "p2plane":
-        ns = config.normal_search or config.search
-        nidx = index if ns == config.search else None
-        normals, ok = estimate_normals(pts, target.mask, ns, config.normal_k, index=nidx)
+    if config.method in ("p2plane", "gicp"):
+        normals, ok = _cloud_normals(pts, target.mask, config, index)
+        if config.method == "gicp":
+            ok = target.mask  # a point without a normal has the identity covariance
     else:
         normals, ok = jnp.zeros_like(pts), target.mask
     return PreparedTarget(index, jax.lax.stop_gradient(normals), ok)
+
+
+def _cloud_normals(pts, mask, config: ICPConfig, index=None, differentiable=False):
+    ns = config.normal_search or config.search
+    nidx = index if (index is not None and ns == config.search) else None
+    return estimate_normals(
+        pts, mask, ns, config.normal_k, index=nidx, knn=config.method == "gicp", differentiable=differentiable
+    )
 
 
 def _dof(dim: int) -> int:
@@ -359,12 +402,39 @@ def _jacobians(p: Float[Array, "N d"], n: Float[Array, "N d"] | None):
     return jnp.concatenate([eye, skew], -1)
 
 
-def _information(p, q, n, w, method: str):
+def _information(p, q, n, w, method: str, maha=None):
     if method == "p2plane":
         J = _jacobians(p, n)
         return jnp.einsum("n,ni,nj->ij", w, J, J)
     J = _jacobians(p, None)
+    if method == "gicp":
+        return jnp.einsum("n,nri,nrs,nsj->ij", w, J, maha, J)
     return jnp.einsum("n,nri,nrj->ij", w, J, J)
+
+
+def _sym_inverse(C):
+    """Inverse of batched symmetric 2x2 / 3x3 matrices by the adjugate (N, d, d)."""
+    if C.shape[-1] == 2:
+        a, b, d = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
+        det = a * d - b * b
+        M = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-b, a], -1)], -2)
+        return M / det[:, None, None]
+    a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 0, 2]
+    d, e, f = C[:, 1, 1], C[:, 1, 2], C[:, 2, 2]
+    A, B, Cc = d * f - e * e, c * e - b * f, b * e - c * d
+    E, F, I_ = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * A + b * B + c * Cc
+    M = jnp.stack([jnp.stack([A, B, Cc], -1), jnp.stack([B, E, F], -1), jnp.stack([Cc, F, I_], -1)], -2)
+    return M / det[:, None, None]
+
+
+def _gicp_mahalanobis(nq, np_rot, eps):
+    """(C_q + R C_p R')^-1 with C = I - (1 - eps) n n' (zero normal: C = I), (N, d, d).
+    The sum's eigenvalues are at least 2 eps, so the inverse is always finite."""
+    d = nq.shape[-1]
+    a = 1.0 - eps
+    C = 2.0 * jnp.eye(d, dtype=nq.dtype) - a * (nq[:, :, None] * nq[:, None, :] + np_rot[:, :, None] * np_rot[:, None, :])
+    return _sym_inverse(C)
 
 
 def _kabsch(p, q, w, eps):
@@ -444,6 +514,11 @@ def _gn_solve(pairs, sums, k, dim):
     """Gauss-Newton step from the sums of :func:`_normal_terms`: (exp(delta), ok)."""
     H = _sym_matrix(pairs, sums, k)
     g = jnp.stack(sums[len(pairs) : len(pairs) + k])
+    return _solve_step(H, g, k, dim)
+
+
+def _solve_step(H, g, k, dim):
+    """exp(-H^-1 g) (slightly damped), and whether the step is finite and H non-zero."""
     scale = jnp.trace(H) / k
     ok_scale = scale > 0
     damp = jnp.where(ok_scale, scale, 1.0) * jnp.asarray(1e-12, H.dtype)
@@ -463,6 +538,15 @@ def _gn_step(p, q, n, w, dim, eps):
     k = J.shape[-1]
     pairs, terms = _normal_terms([J[:, a] for a in range(k)], r, w)
     return _gn_solve(pairs, _sum_all(terms, (0,)), k, dim)
+
+
+def _gicp_step(p, q, maha, w, dim):
+    J = _jacobians(p, None)  # (N, d, k)
+    r = p - q
+    MJ = jnp.einsum("nab,nbk->nak", maha, J)
+    H = jnp.einsum("n,nak,nal->kl", w, J, MJ)
+    g = jnp.einsum("n,nak,na->k", w, MJ, r)
+    return _solve_step(H, g, J.shape[-1], dim)
 
 
 def _fused_band(config: ICPConfig, dim: int) -> bool:
@@ -531,8 +615,9 @@ def _default_params(config: ICPConfig, dtype) -> ICPParams:
     )
 
 
-def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig):
-    """Correspondences at T: transformed source points, targets, normals, weights, inliers, d2."""
+def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, src_normals=None):
+    """Correspondences at T: transformed source points, targets, target normals, weights,
+    inliers, and (gicp) the Mahalanobis matrices of the pairs (else None)."""
     p = transform_points(T, src.points)
     if isinstance(config.search, ScanWindow) and config.search.band and p.shape[-1] == 2:
         _, d2n, q, (n, nok) = band_match(
@@ -546,18 +631,26 @@ def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: IC
         nok = tgt.normal_ok[idx]
     maxd2 = params.max_correspondence_distance**2
     inl = src.mask & (d2n <= maxd2) & nok
+    maha = None
     if config.method == "p2plane":
         e2 = jnp.sum(n * (p - q), -1) ** 2
+    elif config.method == "gicp":
+        R = T.rotation().as_matrix()
+        ns_rot = sum(src_normals[:, k : k + 1] * R[:, k][None, :] for k in range(p.shape[-1]))
+        maha = _gicp_mahalanobis(n, ns_rot, config.gicp_epsilon)
+        r = p - q
+        e2 = jnp.einsum("na,nab,nb->n", r, maha, r)
     else:
         e2 = jnp.sum((p - q) ** 2, -1)
     w = jnp.where(inl, robust_weight(config.kernel, e2, params.kernel_scale), 0.0)
-    return p, q, n, w, inl
+    return p, q, n, w, inl, maha
 
 
 class _Problem(NamedTuple):
     source: Cloud
     target: PreparedTarget
     params: ICPParams
+    source_normals: Float[Array, "N d"]  # gicp: the source points' normals; else (0, d)
 
 
 def _setup(source, target, init, config: ICPConfig, params):
@@ -572,18 +665,24 @@ def _setup(source, target, init, config: ICPConfig, params):
     if not isinstance(target, PreparedTarget):
         target = prepare_target(Cloud(target.points.astype(dt), target.mask), config)
     T0 = identity_like(dim, dt) if init is None else type(init)(jnp.asarray(init.parameters(), dt))
-    return _Problem(source, target, params), T0
+    if config.method == "gicp":
+        # the source covariances move with the source points: differentiable (the target's are
+        # constants, like the p2plane normals)
+        sn = _cloud_normals(pts, source.mask, config, differentiable=True)[0]
+    else:
+        sn = jnp.zeros((0, dim), dt)
+    return _Problem(source, target, params, sn), T0
 
 
 def _eps_need(config: ICPConfig, dim: int, dt):
     eps = jnp.maximum(jnp.asarray(config.degeneracy_eps, dt), 100 * jnp.finfo(dt).eps)
-    need = _dof(dim) if config.method == "p2plane" else 3
+    need = _dof(dim) if config.method == "p2plane" else 3  # p2p, gicp: 3 points
     return eps, need
 
 
 def _update(pb: _Problem, T, config: ICPConfig):
     """One ICP iteration at T: (next T, converged-by-step-size, failed)."""
-    source, target, params = pb
+    source, target, params, sn = pb
     dim = source.points.shape[-1]
     dt = source.points.dtype
     eps, need = _eps_need(config, dim, dt)
@@ -592,10 +691,12 @@ def _update(pb: _Problem, T, config: ICPConfig):
         Ts, ok = _gn_solve(pairs, sums, 3, 2)
         enough = sums[-2] >= need
     else:
-        p, q, n, w, inl = _associate(source, target, T, params, config)
+        p, q, n, w, inl, maha = _associate(source, target, T, params, config, sn)
         enough = jnp.sum(inl) >= need
         if config.method == "p2p":
             Ts, ok = _kabsch(p, q, w, eps)
+        elif config.method == "gicp":
+            Ts, ok = _gicp_step(p, q, maha, w, dim)
         else:
             Ts, ok = _gn_step(p, q, n, w, dim, eps)
     ok = ok & enough
@@ -634,7 +735,7 @@ def _iterate(pb: _Problem, state: _LoopState, config: ICPConfig, until: int) -> 
 
 
 def _finish(pb: _Problem, state: _LoopState, config: ICPConfig) -> ICPResult:
-    source, target, params = pb
+    source, target, params, sn = pb
     T, iters, conv, bad = state
     dim = source.points.shape[-1]
     dt = source.points.dtype
@@ -646,8 +747,8 @@ def _finish(pb: _Problem, state: _LoopState, config: ICPConfig) -> ICPResult:
         ninl = jnp.round(sums[-2]).astype(jnp.int32)
         sum_d2 = sums[-1]
     else:
-        p, q, n, w, inl = _associate(source, target, T, params, config)
-        info = _information(p, q, n, w, config.method)
+        p, q, n, w, inl, maha = _associate(source, target, T, params, config, sn)
+        info = _information(p, q, n, w, config.method, maha)
         ninl = jnp.sum(inl)
         sum_d2 = jnp.sum(jnp.where(inl, jnp.sum((p - q) ** 2, -1), 0.0))
     ev = jnp.linalg.eigvalsh(jax.lax.stop_gradient(info))

@@ -18,7 +18,7 @@ to *choose* neighbours are computed under ``stop_gradient``; the chosen indices 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import jax
@@ -39,6 +39,7 @@ __all__ = [
     "NeighborIndex",
     "build_index",
     "nearest",
+    "k_nearest",
     "knn_candidates",
     "cell_coords",
     "hash_cells",
@@ -106,6 +107,13 @@ class VoxelHash:
         load: hash-table buckets per target point (table size = next power of two of
             ``load * M``).
         chunk: query points processed at a time (memory bound).
+        exact: make :func:`nearest` and :func:`k_nearest` exact at any distance. A query's
+            answer is certified when its nearest point (k-th nearest) lies closer than the
+            boundary of the searched block and no bucket of the block is full; the queries that
+            are not certified (isolated points, parts of a scan with nothing near them) are
+            searched again by brute force over the whole target, as many at a time as fit in
+            about 2^21 distances. The cost grows with the number of such queries. small_gicp's
+            KD-tree search is exact, and its GICP result on sparse scans depends on it.
     """
 
     cell_size: float = 0.5
@@ -113,6 +121,7 @@ class VoxelHash:
     block: int = 3
     load: float = 1.0
     chunk: int = 4096
+    exact: bool = False
 
 
 SearchConfig = BruteForce | ScanWindow | VoxelHash
@@ -208,6 +217,97 @@ def _voxel_slots(index: NeighborIndex, q: Float[Array, "C d"], search: VoxelHash
     c = q.shape[0]
     j = (h[:, :, None] * k + jnp.arange(k, dtype=jnp.int32)).reshape(c, -1)
     return h, j
+
+
+def _voxel_base(q, search: VoxelHash):
+    """Cell of the block's first offset axis origin: floor(q / c) (odd block) or
+    floor(q / c - 1/2) (block 2), and the block's lower/upper corners (C, d)."""
+    c = search.cell_size
+    if search.block == 2:
+        base = jnp.floor(q / c - 0.5).astype(jnp.int32)
+        lo, hi = base, base + 2
+    else:
+        base = jnp.floor(q / c).astype(jnp.int32)
+        h = search.block // 2
+        lo, hi = base - h, base + h + 1
+    return base, lo.astype(q.dtype) * c, hi.astype(q.dtype) * c
+
+
+def _certified(index: NeighborIndex, q, h, dk, search: VoxelHash):
+    """Whether the block around each query holds every target point closer than ``dk`` (C,):
+    ``dk`` is within the distance to the block's boundary, and every full bucket of the block
+    (it may have dropped points) belongs to a cell farther than ``dk`` from the query."""
+    d = q.shape[-1]
+    c = search.cell_size
+    base, lo, hi = _voxel_base(q, search)
+    r = jnp.min(jnp.minimum(q - lo, hi - q), -1)
+    ok = dk <= r * r
+    k = search.capacity
+    full = index.table_idx[h * k + (k - 1)] >= 0  # (C, B)
+    cells = (base[:, None, :] + jnp.asarray(_block_offsets(d, search.block))[None]).astype(q.dtype) * c
+    gap = jnp.maximum(jnp.maximum(cells - q[:, None, :], q[:, None, :] - (cells + c)), 0.0)
+    far = jnp.sum(gap * gap, -1) > dk[:, None]
+    return ok & jnp.all(~full | far, -1)
+
+
+def _refine_rounds(queries, todo, solve, out, per_round: int):
+    """Answer the queries flagged ``todo`` again with ``solve``, ``per_round`` at a time.
+
+    ``solve(qc)`` maps (F, d) queries to a tuple of (F, ...) arrays like ``out`` (N, ...),
+    whose last entry is the certification flag. The flagged queries are gathered first (stable
+    order) and only as many rounds run as there are flagged queries.
+    """
+    n = queries.shape[0]
+    f = max(1, min(n, per_round))
+    order = jnp.argsort(~todo, stable=True).astype(jnp.int32)
+    rounds = (jnp.sum(todo.astype(jnp.int32)) + f - 1) // f
+
+    def body(r, out):
+        ids = jax.lax.dynamic_slice(order, (jnp.minimum(r * f, n - f),), (f,))
+        new = solve(queries[ids])
+        use = todo[ids]
+
+        def put(a, b):
+            sel = use.reshape(use.shape + (1,) * (a.ndim - 1))
+            return a.at[ids].set(jnp.where(sel, b, a[ids]))
+
+        return tuple(put(a, b) for a, b in zip(out, new, strict=True))
+
+    return jax.lax.fori_loop(0, rounds, body, tuple(out))
+
+
+def _exact_search(index: NeighborIndex, queries, query_mask, search: VoxelHash, voxel_solve, brute_solve, out):
+    """The exact-search cascade of ``VoxelHash(exact=True)``: queries that the block did not
+    certify are searched with a block two cells wider (one more ring of cells: most of them are
+    certified there), and the rest by brute force over the whole target."""
+    m = max(index.points.shape[0], 1)
+    wide = replace(search, block=max(search.block, 3) + 2)
+    cand = wide.block ** queries.shape[-1] * search.capacity
+    for solve, per_round in ((voxel_solve(wide), (1 << 21) // cand), (brute_solve, (1 << 21) // m)):
+        todo = ~out[-1] if query_mask is None else (query_mask & ~out[-1])
+        out = _refine_rounds(queries, todo, solve, out, per_round)
+    return out
+
+
+def _brute_d2(index: NeighborIndex, qc):
+    d2 = jnp.sum((index.points[None, :, :] - qc[:, None, :]) ** 2, -1)
+    return jnp.where(index.mask[None, :], d2, jnp.inf)
+
+
+def _k_smallest(d2: Float[Array, "C L"], k: int):
+    """Positions (C, k) of the k smallest entries of each row, ascending, by k passes of a
+    packed integer minimum (XLA:CPU's top_k is a sort, several times slower for k << L)."""
+    L = d2.shape[-1]
+    bits = max(1, int(np.ceil(np.log2(L))))
+    it = jnp.int64 if d2.dtype == jnp.float64 else jnp.int32
+    key = jax.lax.bitcast_convert_type(d2, it)
+    key = ((key >> bits) << bits) | jnp.arange(L, dtype=it)
+    out, last = [], None
+    for _ in range(k):
+        cur = key if last is None else jnp.where(key > last[:, None], key, jnp.iinfo(it).max)
+        last = jnp.min(cur, -1)
+        out.append((last & ((1 << bits) - 1)).astype(jnp.int32))
+    return jnp.stack(out, -1)
 
 
 def _voxel_d2(index: NeighborIndex, q, j):
@@ -523,6 +623,8 @@ def nearest(
             best = index.table_idx[hbest * k + slot % k]
             ok = best >= 0
             best = jnp.where(ok, best, 0)
+            if search.exact:
+                return _voxel_nearest(index, qc, search)
         else:
             idx, d2 = knn_candidates(index, qc, search)
             j = _argmin_packed(d2)
@@ -531,13 +633,49 @@ def nearest(
         dbest = jnp.sum((index.points[best] - qc) ** 2, -1)
         return best, jnp.where(ok, dbest, jnp.inf)
 
-    return _chunked(one, jax.lax.stop_gradient(queries), _chunk_of(search, index.points.shape[0]))
+    queries = jax.lax.stop_gradient(queries)
+    out = _chunked(one, queries, _chunk_of(search, index.points.shape[0]))
+    if not (isinstance(search, VoxelHash) and search.exact):
+        return out
+
+    def voxel_solve(wide):
+        return lambda qc: _voxel_nearest(index, qc, wide)
+
+    def brute_solve(qc):
+        j = _argmin_packed(_brute_d2(index, qc))
+        dj = jnp.where(index.mask[j], jnp.sum((index.points[j] - qc) ** 2, -1), jnp.inf)
+        return j, dj, jnp.ones(qc.shape[:1], bool)
+
+    best, dbest, _ = _exact_search(index, queries, query_mask, search, voxel_solve, brute_solve, out)
+    return best, dbest
+
+
+def _voxel_nearest(index: NeighborIndex, qc, search: VoxelHash):
+    """Nearest candidate of the block: (index, d2 (inf if none), certified)."""
+    h, jj = _voxel_slots(index, qc, search)
+    d2 = _voxel_d2(index, qc, jj)
+    slot = _argmin_packed(d2)
+    k = search.capacity
+    hbest = jnp.take_along_axis(h, (slot // k)[:, None], -1)[:, 0]
+    best = index.table_idx[hbest * k + slot % k]
+    ok = best >= 0
+    best = jnp.where(ok, best, 0)
+    dbest = jnp.where(ok, jnp.sum((index.points[best] - qc) ** 2, -1), jnp.inf)
+    return best, dbest, _certified(index, qc, h, dbest, search)
 
 
 def k_nearest(
-    index: NeighborIndex, queries: Float[Array, "N d"], k: int, search: SearchConfig
+    index: NeighborIndex,
+    queries: Float[Array, "N d"],
+    k: int,
+    search: SearchConfig,
+    query_mask: Bool[Array, " N"] | None = None,
 ) -> tuple[Int[Array, "N k"], Bool[Array, "N k"]]:
-    """The ``k`` nearest valid target points of each query (indices and validity)."""
+    """The ``k`` nearest valid target points of each query (indices and validity), nearest
+    first when ``search`` is an exact :class:`VoxelHash` (which then searches only the queries
+    of ``query_mask`` beyond their block; the others get an approximate answer)."""
+    if isinstance(search, VoxelHash) and search.exact:
+        return _k_nearest_exact(index, jax.lax.stop_gradient(queries), k, search, query_mask)
 
     def one(qc):
         idx, d2 = knn_candidates(index, qc, search)
@@ -547,3 +685,48 @@ def k_nearest(
         return out, jnp.isfinite(neg)
 
     return _chunked(one, jax.lax.stop_gradient(queries), _chunk_of(search, index.points.shape[0]))
+
+
+def _k_nearest_exact(index: NeighborIndex, queries, k: int, search: VoxelHash, query_mask=None):
+    """k nearest neighbours, exact at any distance (see ``VoxelHash.exact``)."""
+    m = index.points.shape[0]
+    kk = min(k, m)
+
+    def voxel_solve(s):
+        return lambda qc: _voxel_knn(index, qc, kk, s)
+
+    def brute_solve(qc):
+        d2 = _brute_d2(index, qc)
+        pos = _k_smallest(d2, kk)
+        return pos, jnp.isfinite(jnp.take_along_axis(d2, pos, -1)), jnp.ones(qc.shape[:1], bool)
+
+    out = _chunked(voxel_solve(search), queries, search.chunk)
+    nb, valid, _ = _exact_search(index, queries, query_mask, search, voxel_solve, brute_solve, out)
+    return nb, valid
+
+
+def _voxel_knn(index: NeighborIndex, qc, kk: int, search: VoxelHash):
+    """The kk nearest candidates of the block: (indices, valid, certified). A candidate counts
+    only in the slot of its own cell (two cells of the block that share a bucket would
+    otherwise list its points twice)."""
+    d = qc.shape[-1]
+    cap = search.capacity
+    h, jj = _voxel_slots(index, qc, search)
+    if jj.shape[-1] < kk:  # fewer candidates than k: never certified
+        z = jnp.zeros((qc.shape[0], kk), jnp.int32)
+        return z, z > 0, jnp.zeros(qc.shape[:1], bool)
+    d2 = _voxel_d2(index, qc, jj)
+    base, _, _ = _voxel_base(qc, search)
+    offs = _block_offsets(d, search.block)
+    same = jnp.ones(jj.shape, bool)
+    for a in range(d):
+        want = jnp.repeat(base[:, a, None] + jnp.asarray(offs[:, a])[None, :], cap, -1)
+        got = jnp.floor(index.table_pts[a][jj] / search.cell_size).astype(jnp.int32)
+        same = same & (got == want)
+    idx = index.table_idx[jj]
+    d2 = jnp.where(same & (idx >= 0), d2, jnp.inf)
+    pos = _k_smallest(d2, kk)
+    dk = jnp.take_along_axis(d2, pos, -1)
+    valid = jnp.isfinite(dk)
+    sel = jnp.where(valid, jnp.take_along_axis(idx, pos, -1), 0)
+    return sel, valid, _certified(index, qc, h, dk[:, -1], search)

@@ -60,8 +60,10 @@ def _eig3_smallest(a: Float[Array, "... 3 3"]) -> Float[Array, "... 3"]:
     p = jnp.sqrt(jnp.maximum(p2 / 6, tiny))
     eye = jnp.eye(3, dtype=dt)
     b = (a - q[..., None, None] * eye) / p[..., None, None]
-    r = jnp.clip(jnp.linalg.det(b) / 2, -1.0, 1.0)
-    phi = jnp.arccos(r) / 3
+    r = jnp.linalg.det(b) / 2
+    # arccos guarded at |r| >= 1 (repeated eigenvalues) so that its gradient stays finite
+    inside = jnp.abs(r) < 1
+    phi = jnp.where(inside, jnp.arccos(jnp.where(inside, r, 0.0)), jnp.where(r >= 1, 0.0, jnp.pi)) / 3
     lam = q + 2 * p * jnp.cos(phi + 2 * jnp.pi / 3)  # smallest eigenvalue
     m = a - lam[..., None, None] * eye
     r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
@@ -163,6 +165,8 @@ def estimate_normals(
     search: SearchConfig,
     k: int = 10,
     index: NeighborIndex | None = None,
+    knn: bool = False,
+    differentiable: bool = False,
 ) -> tuple[Float[Array, "M d"], Bool[Array, " M"]]:
     """PCA normals of a padded point set.
 
@@ -175,25 +179,31 @@ def estimate_normals(
             (a box of side 2 * cell_size holding at least the points within cell_size / 2).
             With ScanWindow: beams i - half_width .. i + half_width closer than normal_radius.
         index: a prebuilt index of ``points`` (built here when None).
+        knn: with VoxelHash, use the ``k`` nearest points (the candidates of the block; exact at
+            any distance with ``VoxelHash(exact=True)``) instead of the 2^d cells' moments. This
+            is what GICP's covariances need (small_gicp: 10 nearest).
+        differentiable: (kNN path) let gradients flow from the normals to the points (the
+            neighbour choice stays piecewise constant); otherwise the normals are constants.
 
     Returns:
         normals: (M, d) unit normals (sign arbitrary), in the frame of ``points``.
         ok: (M,) True where at least ``d`` valid neighbours were found.
     """
     pts = jax.lax.stop_gradient(points)
-    if index is None and not isinstance(search, (VoxelHash, ScanWindow)):
+    knn = knn or not isinstance(search, (VoxelHash, ScanWindow))
+    if index is None and knn:
         index = build_index(pts, mask, search)
-    if isinstance(search, VoxelHash):
+    if isinstance(search, VoxelHash) and not knn:
         cov, cnt = _cell_block_covariance(pts, mask, search)
     elif isinstance(search, ScanWindow):
         n, cnt = _beam_normals(pts, mask, search)
         ok = mask & (cnt >= points.shape[-1])
         return jnp.where(ok[:, None], n, 0.0), ok
     else:
-        nb, valid = k_nearest(index, pts, k, search)
+        nb, valid = k_nearest(index, pts, k, search, query_mask=mask)
         w = valid.astype(pts.dtype)
         cnt = jnp.sum(w, -1)
-        q = pts[nb]  # (M, k, d)
+        q = (points if differentiable else pts)[nb]  # (M, k, d)
         mean = jnp.sum(q * w[..., None], 1) / jnp.maximum(cnt, 1)[:, None]
         dq = (q - mean[:, None, :]) * w[..., None]
         cov = jnp.einsum("mki,mkj->mij", dq, dq) / jnp.maximum(cnt, 1)[:, None, None]

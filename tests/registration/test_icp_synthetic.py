@@ -61,7 +61,7 @@ def _cfg(method, **kw):
 def icp3():
     """One jitted ICP per method for N3-point clouds with masks as arguments."""
     fns = {}
-    for m in ("p2p", "p2plane"):
+    for m in ("p2p", "p2plane", "gicp"):
         cfg = _cfg(m, max_correspondence_distance=2.0)
         fns[m] = jax.jit(lambda s, sm, t, tm, cfg=cfg: icp(Cloud(s, sm), Cloud(t, tm), None, cfg))
     return fns
@@ -72,7 +72,7 @@ def _pose_err(T_est, T_true):
     return float(jnp.max(jnp.abs(d)))
 
 
-@pytest.mark.parametrize("method", ["p2p", "p2plane"])
+@pytest.mark.parametrize("method", ["p2p", "p2plane", "gicp"])
 def test_3d_recovers_known_transform(icp3, method):
     tgt = _planes()
     src = np.asarray(T3.inverse().apply(jnp.asarray(tgt)))
@@ -110,8 +110,36 @@ def test_fitness_rmse_and_information(icp3):
     np.testing.assert_allclose(np.asarray(r0.information), np.asarray(H), rtol=1e-6, atol=1e-6)
 
 
+def test_gicp_information_is_the_hessian_of_its_cost(icp3):
+    """GICP at the exact alignment: information = Hessian of 0.5 sum r' (C_q + R C_p R')^-1 r
+    (the covariances' own dependence on the rotation drops out where r = 0), with the plane
+    covariances rebuilt here in NumPy from KD-tree PCA normals (10 nearest, eps 1e-3)."""
+    tgt = _planes()
+    src = np.asarray(T3.inverse().apply(jnp.asarray(tgt)))
+    ones = np.ones(N3, bool)
+    r = icp3["gicp"](src, ones, tgt, ones)
+    assert bool(r.converged) and _pose_err(r.transform, T3) < 1e-8
+
+    def cov(p):
+        _, j = cKDTree(p).query(p, k=10)
+        c = p[j] - p[j].mean(1, keepdims=True)
+        n = np.linalg.eigh(np.einsum("mki,mkj->mij", c, c))[1][:, :, 0]
+        return np.eye(3) - (1 - 1e-3) * n[:, :, None] * n[:, None, :]
+
+    R = np.asarray(r.transform.rotation().as_matrix())
+    M = jnp.asarray(np.linalg.inv(cov(tgt) + R @ cov(src) @ R.T))  # pairs i <-> i at the optimum
+    pts = r.transform.apply(jnp.asarray(src))
+
+    def cost(delta):
+        e = jaxlie.SE3.exp(delta).apply(pts) - jnp.asarray(tgt)
+        return 0.5 * jnp.einsum("na,nab,nb->", e, M, e)
+
+    H = jax.hessian(cost)(jnp.zeros(6))
+    np.testing.assert_allclose(np.asarray(r.information), np.asarray(H), rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("case", ["two_points", "collinear", "empty_target"], ids=lambda c: c)
-@pytest.mark.parametrize("method", ["p2p", "p2plane"])
+@pytest.mark.parametrize("method", ["p2p", "p2plane", "gicp"])
 def test_degenerate_input_is_flagged_and_finite(icp3, method, case):
     tgt = _planes()
     src = np.asarray(T3.inverse().apply(jnp.asarray(tgt)))
@@ -333,6 +361,29 @@ def test_gradient_wrt_source_points_3d_p2p_svd_matches_fd():
         return icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg).transform.log()
 
     _fd_check(f, src, [(0, 0), (7, 2), (33, 1), (59, 0)])
+
+
+def test_gradient_wrt_source_points_3d_gicp_matches_fd():
+    rng = np.random.default_rng(6)
+    n = 60
+    tgt = jnp.asarray(_planes(n, seed=3))
+    src = jnp.asarray(np.asarray(T3.inverse().apply(tgt)) + rng.normal(0, 0.005, (n, 3)))
+    ones = jnp.ones(n, bool)
+    cfg = _cfg("gicp", fixed_iterations=True, max_iterations=6, max_correspondence_distance=2.0)
+
+    @jax.jit
+    def f(s):
+        return icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg).transform.log()
+
+    _fd_check(f, src, [(0, 0), (7, 2), (33, 1), (59, 0)])
+
+
+def test_2d_gicp_recovers_known_transform():
+    tgt = jnp.asarray(_scan())
+    src = T2.inverse().apply(tgt)
+    ones = jnp.ones(N2, bool)
+    r = jax.jit(lambda s: icp(Cloud(s, ones), Cloud(tgt, ones), None, _cfg("gicp", normal_k=5)))(src)
+    assert bool(r.converged) and _pose_err(r.transform, T2) < 1e-8
 
 
 def test_config_validation():

@@ -14,6 +14,7 @@ from jaxslam.registration import (
     VoxelHash,
     build_index,
     estimate_normals,
+    k_nearest,
     nearest,
     voxel_downsample,
 )
@@ -56,6 +57,69 @@ def test_voxel_hash_exact_within_its_radius(reference, block, cell):
     out = ~inside & np.isfinite(d)
     assert np.all(d[out] >= d_ref[out] - 1e-12)
     assert np.all(TMASK[j[np.isfinite(d)]])
+
+
+def _clumpy(d, seed):
+    """Dense clusters (buckets overflow), a uniform part and far outliers (nothing near them)."""
+    rng = np.random.default_rng(seed)
+    return np.concatenate(
+        [rng.uniform(-5, 5, (1200, d)), rng.normal(0, 0.25, (800, d)), rng.uniform(-60, 60, (40, d))]
+    )
+
+
+@pytest.mark.parametrize("d", [2, 3])
+@pytest.mark.parametrize("block,cap", [(3, 4), (2, 3)])
+def test_exact_voxel_hash_equals_kdtree_at_any_distance(d, block, cap):
+    """VoxelHash(exact=True): nearest and the 12 nearest equal a KD-tree for every query, with
+    full buckets, far outliers, queries far outside the cloud and a query mask; under vmap too."""
+    tgt = _clumpy(d, 1)
+    tmask = np.ones(len(tgt), bool)
+    tmask[::7] = False
+    rng = np.random.default_rng(2)
+    q = np.concatenate([rng.uniform(-6, 6, (500, d)), rng.uniform(-80, 80, (60, d)), tgt[:100]])
+    qmask = np.ones(len(q), bool)
+    qmask[::5] = False
+    s = VoxelHash(cell_size=0.4, capacity=cap, block=block, exact=True)
+    idx = build_index(jnp.asarray(tgt), jnp.asarray(tmask), s)
+    valid = np.flatnonzero(tmask)
+    dd, jj = cKDTree(tgt[valid]).query(q, k=12)
+    j, d2 = jax.jit(lambda i, x, m: nearest(i, x, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
+    np.testing.assert_array_equal(np.asarray(j)[qmask], valid[jj[qmask, 0]])
+    np.testing.assert_allclose(np.sqrt(np.asarray(d2))[qmask], dd[qmask, 0], rtol=1e-12)
+    nb, ok = jax.jit(lambda i, x, m: k_nearest(i, x, 12, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
+    nb, ok = np.asarray(nb), np.asarray(ok)
+    assert ok[qmask].all()
+    got = np.sqrt(np.sum((tgt[nb] - q[:, None]) ** 2, -1))
+    np.testing.assert_allclose(got[qmask], dd[qmask], rtol=1e-12)  # nearest first, no duplicates
+    assert all(len(set(r)) == 12 for r in nb[qmask])
+    assert tmask[nb[qmask]].all()
+    # vmap over two targets equals the per-target calls
+    tgt2 = np.stack([tgt, tgt[::-1] * 0.9])
+    idx2 = jax.vmap(lambda t: build_index(t, jnp.asarray(tmask), s))(jnp.asarray(tgt2))
+    jb, _ = jax.vmap(lambda i: nearest(i, jnp.asarray(q), s))(idx2)
+    j1 = nearest(build_index(jnp.asarray(tgt2[1]), jnp.asarray(tmask), s), jnp.asarray(q), s)[0]
+    np.testing.assert_array_equal(np.asarray(jb[1]), np.asarray(j1))
+    np.testing.assert_array_equal(np.asarray(jb[0]), np.asarray(nearest(idx, jnp.asarray(q), s)[0]))
+
+
+def test_knn_normals_equal_numpy_pca():
+    """estimate_normals(knn=True) with an exact VoxelHash: the PCA normal of each point's 10
+    nearest points (KD-tree + numpy eigh), up to sign."""
+    pts = _clumpy(3, 3)
+    mask = np.ones(len(pts), bool)
+    mask[::9] = False
+    s = VoxelHash(cell_size=0.3, capacity=8, block=3, exact=True)
+    n, ok = estimate_normals(jnp.asarray(pts), jnp.asarray(mask), s, k=10, knn=True)
+    valid = np.flatnonzero(mask)
+    _, jj = cKDTree(pts[valid]).query(pts[valid], k=10)
+    nb = pts[valid][jj]
+    c = nb - nb.mean(1, keepdims=True)
+    w, V = np.linalg.eigh(np.einsum("mki,mkj->mij", c, c) / 10)
+    ref = V[:, :, 0]
+    good = w[:, 1] - w[:, 0] > 0.5 * w[:, 1]  # a well-separated smallest eigenvalue
+    assert good.mean() > 0.2 and np.asarray(ok)[valid].all() and not np.asarray(ok)[~mask].any()
+    cos = np.abs(np.sum(np.asarray(n)[valid] * ref, -1))
+    np.testing.assert_allclose(cos[good], 1.0, atol=1e-6)
 
 
 @pytest.mark.parametrize("band", [True, False])

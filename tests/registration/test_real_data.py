@@ -35,19 +35,19 @@ def _err(T_est, T_ref):
     return float(np.linalg.norm(E[:3, 3])), float(ang)
 
 
-def _cli_icp(src, tgt, out):
-    assert main(["icp", str(src), str(tgt), "--out", str(out)]) == 0
+def _cli_icp(src, tgt, out, *opts):
+    assert main(["icp", str(src), str(tgt), "--out", str(out), *opts]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert (out / "overlay.png").stat().st_size > 1000
     return s, np.asarray(s["transform"])
 
 
-def _small_gicp(src_pts, tgt_pts, kind):
+def _small_gicp(src_pts, tgt_pts, kind, voxel=0.25):
     small_gicp = pytest.importorskip("small_gicp")
     sg_t, tree = small_gicp.preprocess_points(
-        tgt_pts, downsampling_resolution=0.25, num_neighbors=10
+        tgt_pts, downsampling_resolution=voxel, num_neighbors=10
     )
-    sg_s, _ = small_gicp.preprocess_points(src_pts, downsampling_resolution=0.25, num_neighbors=10)
+    sg_s, _ = small_gicp.preprocess_points(src_pts, downsampling_resolution=voxel, num_neighbors=10)
     r = small_gicp.align(sg_t, sg_s, tree, registration_type=kind, max_correspondence_distance=1.0)
     return np.asarray(r.T_target_source)
 
@@ -96,11 +96,57 @@ def test_small_gicp_pair_cli_defaults(data_file, tmp_path):
     print(
         f"small_gicp pair: ours {et * 100:.2f} cm {er:.3f} deg; small_gicp PLANE_ICP {sg_t * 100:.2f} cm {sg_r:.3f} deg"
     )
-    # NOTE: the issue's target is 1 cm / 0.1 deg; we reach ~1.2 cm / ~0.28 deg with the defaults
-    # (small_gicp's own PLANE_ICP / GICP at 0.25 m: 1.5 cm / 0.15 deg and 0.7 cm / 0.33 deg).
+    # The fast defaults (point-to-plane at 0.25 m) give ~1.2 cm / ~0.28 deg here, like small_gicp's
+    # own PLANE_ICP / GICP at 0.25 m (1.5 cm / 0.15 deg and 0.7 cm / 0.33 deg): the reference is
+    # small_gicp's GICP at 0.1 m with 10 neighbours (next test), not ground truth.
     assert s["converged"]
     assert et <= 0.02 and er <= 0.35
     assert _err(T, Tsg)[0] <= 0.01
+
+
+def test_small_gicp_pair_cli_gicp_reproduces_the_reference(data_file, tmp_path):
+    """``jaxslam icp --method gicp --voxel 0.1``: within 1 cm / 0.1 deg of T_target_source.txt,
+    and equal to small_gicp's GICP on the same input. The result of this pair moves by ~0.4 deg
+    with the number of covariance neighbours (small_gicp's own GICP: 0.06 deg with 10, 0.42
+    with 20) and needs the exact neighbour search: correspondences up to 1 m apart matter."""
+    from jaxslam.io.pointcloud import read_ply
+
+    src_f = data_file("lidar", "small_gicp", "source.ply")
+    tgt_f = data_file("lidar", "small_gicp", "target.ply")
+    Tref = np.loadtxt(data_file("lidar", "small_gicp", "T_target_source.txt"))
+    s, T = _cli_icp(src_f, tgt_f, tmp_path, "--method", "gicp", "--voxel", "0.1")
+    et, er = _err(T, Tref)
+    Tsg = _small_gicp(read_ply(src_f).points, read_ply(tgt_f).points, "GICP", voxel=0.1)
+    d_t, d_r = _err(T, Tsg)
+    print(f"small_gicp pair, gicp 0.1 m: ours {et * 100:.3f} cm {er:.4f} deg; vs small_gicp GICP {d_t * 100:.4f} cm {d_r:.4f} deg")
+    assert s["converged"]
+    assert et <= 0.01 and er <= 0.1
+    assert d_t <= 1e-3 and d_r <= 0.01
+
+
+def test_kitti_94_95_cli_gicp_equals_small_gicp(data_file, tmp_path):
+    from jaxslam.io.pointcloud import read_kitti_bin
+
+    f94, f95 = (
+        data_file("lidar", "kitti00", "000094.bin"),
+        data_file("lidar", "kitti00", "000095.bin"),
+    )
+    P = np.loadtxt(data_file("lidar", "kitti00", "poses_00_cam0.csv"), delimiter=",")
+
+    def h(row):
+        M = np.eye(4)
+        M[:3] = row.reshape(3, 4)
+        return M
+
+    gt = np.linalg.inv(TR) @ np.linalg.inv(h(P[94])) @ h(P[95]) @ TR
+    s, T = _cli_icp(f95, f94, tmp_path, "--method", "gicp")
+    et, er = _err(T, gt)
+    Tsg = _small_gicp(read_kitti_bin(f95).points, read_kitti_bin(f94).points, "GICP")
+    d_t, d_r = _err(T, Tsg)
+    print(f"KITTI 94->95 gicp: ours {et * 100:.2f} cm {er:.4f} deg; vs small_gicp GICP {d_t * 100:.4f} cm {d_r:.4f} deg")
+    assert s["converged"]
+    assert et <= 0.02 and er <= 0.05
+    assert d_t <= 1e-3 and d_r <= 0.01
 
 
 @pytest.fixture(scope="module")
