@@ -10,7 +10,8 @@ and whether one was found:
 - :class:`VoxelHash`: a spatial hash of grid cells with a fixed per-cell capacity (large 3D clouds).
   A query looks at the ``block**d`` cells around it. With ``block=3`` the nearest neighbour is exact
   whenever it is closer than ``cell_size`` (and its cell did not overflow); with ``block=2`` whenever it
-  is closer than ``cell_size / 2``.
+  is closer than ``cell_size / 2``. With ``exact=True`` the answer is exact at any distance
+  (uncertified queries are searched again with a wider block, then by brute force).
 
 The index structures are built once per target and reused across ICP iterations. Distances used
 to *choose* neighbours are computed under ``stop_gradient``; the chosen indices are integers.
