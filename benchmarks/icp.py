@@ -36,6 +36,7 @@ from jaxslam.data import data_path  # noqa: E402
 from jaxslam.geometry import between_xytheta  # noqa: E402
 from jaxslam.io.carmen import read_carmen, scans_to_points  # noqa: E402
 from jaxslam.io.pointcloud import read_kitti_bin  # noqa: E402
+from jaxslam.io.trajectory import read_kitti  # noqa: E402
 from jaxslam.registration import (  # noqa: E402
     Cloud,
     icp,
@@ -78,14 +79,8 @@ def bench_3d(reps):
 
     a = read_kitti_bin(data_path("lidar", "kitti00", "000094.bin")).points
     b = read_kitti_bin(data_path("lidar", "kitti00", "000095.bin")).points
-    P = np.loadtxt(data_path("lidar", "kitti00", "poses_00_cam0.csv"), delimiter=",")
-
-    def h(r):
-        M = np.eye(4)
-        M[:3] = r.reshape(3, 4)
-        return M
-
-    gt = np.linalg.inv(TR) @ np.linalg.inv(h(P[94])) @ h(P[95]) @ TR
+    P = read_kitti(data_path("lidar", "kitti00", "poses_00_cam0.csv"))
+    gt = np.linalg.inv(TR) @ np.linalg.inv(P[94]) @ P[95] @ TR
     cap = 24576
     ds = jax.jit(lambda p: voxel_downsample(p, None, 0.25, cap))
     t_ds, (A, B) = _median_time(lambda: jax.block_until_ready((ds(a), ds(b))), reps)

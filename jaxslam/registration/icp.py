@@ -238,26 +238,19 @@ def lidar_config(
     """
     if method == "gicp":
         grid = VoxelHash(cell_size=3 * voxel_size, capacity=27, block=3, load=4.0, exact=True)
-        kw = dict(
-            method=method,
-            max_correspondence_distance=max_correspondence_distance,
-            search=grid,
-            normal_search=grid,
-            normal_k=10,
-            max_iterations=30,
-            translation_eps=1e-4,
-            rotation_eps=1e-4,
+        searches = dict(search=grid, normal_search=grid, normal_k=10)
+    else:
+        searches = dict(
+            search=VoxelHash(cell_size=voxel_size, capacity=2, block=3),
+            normal_search=VoxelHash(cell_size=4 * voxel_size),
         )
-        kw.update(overrides)
-        return ICPConfig(**kw)
     kw = dict(
         method=method,
         max_correspondence_distance=max_correspondence_distance,
-        search=VoxelHash(cell_size=voxel_size, capacity=2, block=3),
-        normal_search=VoxelHash(cell_size=4 * voxel_size),
         max_iterations=30,
         translation_eps=1e-4,
         rotation_eps=1e-4,
+        **searches,
     )
     kw.update(overrides)
     return ICPConfig(**kw)
@@ -413,19 +406,15 @@ def _information(p, q, n, w, method: str, maha=None):
 
 
 def _sym_inverse(C):
-    """Inverse of batched symmetric 2x2 / 3x3 matrices by the adjugate (N, d, d)."""
+    """Inverse of batched symmetric 2x2 / 3x3 matrices by the adjugate (N, d, d) (the sums of
+    plane covariances here are positive definite: no zero determinant)."""
     if C.shape[-1] == 2:
         a, b, d = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
         det = a * d - b * b
         M = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-b, a], -1)], -2)
         return M / det[:, None, None]
-    a, b, c = C[:, 0, 0], C[:, 0, 1], C[:, 0, 2]
-    d, e, f = C[:, 1, 1], C[:, 1, 2], C[:, 2, 2]
-    A, B, Cc = d * f - e * e, c * e - b * f, b * e - c * d
-    E, F, I_ = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * A + b * B + c * Cc
-    M = jnp.stack([jnp.stack([A, B, Cc], -1), jnp.stack([B, E, F], -1), jnp.stack([Cc, F, I_], -1)], -2)
-    return M / det[:, None, None]
+    adj, det = _adjugate3(C)
+    return adj / det[:, None, None]
 
 
 def _gicp_mahalanobis(nq, np_rot, eps):
@@ -468,14 +457,18 @@ def _kabsch(p, q, w, eps):
     return T, ok
 
 
+def _adjugate3(A):
+    """Adjugate and determinant of (..., 3, 3) matrices, from cross products of the rows."""
+    r0, r1, r2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
+    c0, c1, c2 = jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)
+    return jnp.stack([c0, c1, c2], -1), jnp.sum(r0 * c0, -1)
+
+
 def _solve3(A, b):
     """3x3 solve by the adjugate (faster than LAPACK for many tiny systems)."""
-    c0 = jnp.cross(A[1], A[2])
-    c1 = jnp.cross(A[2], A[0])
-    c2 = jnp.cross(A[0], A[1])
-    det = jnp.dot(A[0], c0)
+    adj, det = _adjugate3(A)
     ok = det != 0
-    inv = jnp.stack([c0, c1, c2], -1) / jnp.where(ok, det, 1.0)
+    inv = adj / jnp.where(ok, det, 1.0)
     return jnp.where(ok, inv @ b, jnp.nan)
 
 

@@ -327,12 +327,7 @@ def _voxel_candidates(index: NeighborIndex, q: Float[Array, "C d"], search: Voxe
 def _argmin_packed(d2: Float[Array, "C L"]) -> Int[Array, " C"]:
     """argmin over the last axis via one integer min (the float bits of d2 >= 0 are ordered);
     the lowest bits of the key hold the candidate slot. Much faster than argmin on XLA:CPU."""
-    L = d2.shape[-1]
-    bits = max(1, int(np.ceil(np.log2(L))))
-    it = jnp.int64 if d2.dtype == jnp.float64 else jnp.int32
-    key = jax.lax.bitcast_convert_type(d2, it)
-    key = ((key >> bits) << bits) | jnp.arange(L, dtype=it)
-    return (jnp.min(key, -1) & ((1 << bits) - 1)).astype(jnp.int32)
+    return _k_smallest(d2, 1)[:, 0]
 
 
 def _chunked(fn, q: Array, chunk: int):
@@ -616,21 +611,11 @@ def nearest(
 
     def one(qc):
         if isinstance(search, VoxelHash):
-            h, jj = _voxel_slots(index, qc, search)
-            d2 = _voxel_d2(index, qc, jj)
-            slot = _argmin_packed(d2)
-            k = search.capacity
-            hbest = jnp.take_along_axis(h, (slot // k)[:, None], -1)[:, 0]
-            best = index.table_idx[hbest * k + slot % k]
-            ok = best >= 0
-            best = jnp.where(ok, best, 0)
-            if search.exact:
-                return _voxel_nearest(index, qc, search)
-        else:
-            idx, d2 = knn_candidates(index, qc, search)
-            j = _argmin_packed(d2)
-            best = jnp.take_along_axis(idx, j[:, None], -1)[:, 0].astype(jnp.int32)
-            ok = jnp.isfinite(jnp.take_along_axis(d2, j[:, None], -1)[:, 0])
+            return _voxel_nearest(index, qc, search, certify=search.exact)
+        idx, d2 = knn_candidates(index, qc, search)
+        j = _argmin_packed(d2)
+        best = jnp.take_along_axis(idx, j[:, None], -1)[:, 0].astype(jnp.int32)
+        ok = jnp.isfinite(jnp.take_along_axis(d2, j[:, None], -1)[:, 0])
         dbest = jnp.sum((index.points[best] - qc) ** 2, -1)
         return best, jnp.where(ok, dbest, jnp.inf)
 
@@ -651,8 +636,9 @@ def nearest(
     return best, dbest
 
 
-def _voxel_nearest(index: NeighborIndex, qc, search: VoxelHash):
-    """Nearest candidate of the block: (index, d2 (inf if none), certified)."""
+def _voxel_nearest(index: NeighborIndex, qc, search: VoxelHash, certify: bool = True):
+    """Nearest candidate of the block: (index, d2 (inf if none)), and whether it is certified
+    exact when ``certify``."""
     h, jj = _voxel_slots(index, qc, search)
     d2 = _voxel_d2(index, qc, jj)
     slot = _argmin_packed(d2)
@@ -662,6 +648,8 @@ def _voxel_nearest(index: NeighborIndex, qc, search: VoxelHash):
     ok = best >= 0
     best = jnp.where(ok, best, 0)
     dbest = jnp.where(ok, jnp.sum((index.points[best] - qc) ** 2, -1), jnp.inf)
+    if not certify:
+        return best, dbest
     return best, dbest, _certified(index, qc, h, dbest, search)
 
 

@@ -348,28 +348,17 @@ def test_gradient_wrt_source_points_2d_p2plane_matches_fd():
     assert np.abs(J[:3]).max() > 0 and np.abs(J[3]).max() > 0  # transform and rmse depend on them
 
 
-def test_gradient_wrt_source_points_3d_p2p_svd_matches_fd():
-    rng = np.random.default_rng(5)
+@pytest.mark.parametrize(
+    "method,seed,plane_seed,iters", [("p2p", 5, 2, 8), ("gicp", 6, 3, 6)], ids=["p2p_svd", "gicp"]
+)
+def test_gradient_wrt_source_points_3d_matches_fd(method, seed, plane_seed, iters):
+    """p2p through the SVD; gicp through the source covariances (they move with the points)."""
+    rng = np.random.default_rng(seed)
     n = 60
-    tgt = jnp.asarray(_planes(n, seed=2))
+    tgt = jnp.asarray(_planes(n, seed=plane_seed))
     src = jnp.asarray(np.asarray(T3.inverse().apply(tgt)) + rng.normal(0, 0.005, (n, 3)))
     ones = jnp.ones(n, bool)
-    cfg = _cfg("p2p", fixed_iterations=True, max_iterations=8, max_correspondence_distance=2.0)
-
-    @jax.jit
-    def f(s):
-        return icp(Cloud(s, ones), Cloud(tgt, ones), None, cfg).transform.log()
-
-    _fd_check(f, src, [(0, 0), (7, 2), (33, 1), (59, 0)])
-
-
-def test_gradient_wrt_source_points_3d_gicp_matches_fd():
-    rng = np.random.default_rng(6)
-    n = 60
-    tgt = jnp.asarray(_planes(n, seed=3))
-    src = jnp.asarray(np.asarray(T3.inverse().apply(tgt)) + rng.normal(0, 0.005, (n, 3)))
-    ones = jnp.ones(n, bool)
-    cfg = _cfg("gicp", fixed_iterations=True, max_iterations=6, max_correspondence_distance=2.0)
+    cfg = _cfg(method, fixed_iterations=True, max_iterations=iters, max_correspondence_distance=2.0)
 
     @jax.jit
     def f(s):

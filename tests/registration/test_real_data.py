@@ -17,6 +17,7 @@ import pytest
 from jaxslam.cli.main import main
 from jaxslam.geometry import between_xytheta
 from jaxslam.io.carmen import read_carmen, scans_to_points
+from jaxslam.io.trajectory import read_kitti
 from jaxslam.registration import Cloud, icp_batch, scan_config
 
 TR = np.array(
@@ -52,21 +53,20 @@ def _small_gicp(src_pts, tgt_pts, kind, voxel=0.25):
     return np.asarray(r.T_target_source)
 
 
-def test_kitti_94_95_cli_defaults(data_file, tmp_path):
-    from jaxslam.io.pointcloud import read_kitti_bin
-
+def _kitti_pair(data_file):
+    """The KITTI 00 scans 94 and 95 and their ground truth T_94_95 (Velodyne frame)."""
     f94, f95 = (
         data_file("lidar", "kitti00", "000094.bin"),
         data_file("lidar", "kitti00", "000095.bin"),
     )
-    P = np.loadtxt(data_file("lidar", "kitti00", "poses_00_cam0.csv"), delimiter=",")
+    P = read_kitti(data_file("lidar", "kitti00", "poses_00_cam0.csv"))
+    return f94, f95, np.linalg.inv(TR) @ np.linalg.inv(P[94]) @ P[95] @ TR
 
-    def h(row):
-        M = np.eye(4)
-        M[:3] = row.reshape(3, 4)
-        return M
 
-    gt = np.linalg.inv(TR) @ np.linalg.inv(h(P[94])) @ h(P[95]) @ TR  # T_94_95, Velodyne frame
+def test_kitti_94_95_cli_defaults(data_file, tmp_path):
+    from jaxslam.io.pointcloud import read_kitti_bin
+
+    f94, f95, gt = _kitti_pair(data_file)
     s, T = _cli_icp(f95, f94, tmp_path)
     et, er = _err(T, gt)
     print(f"KITTI 94->95: ours {et * 100:.2f} cm {er:.4f} deg, rmse {s['rmse']:.3f}")
@@ -127,18 +127,7 @@ def test_small_gicp_pair_cli_gicp_reproduces_the_reference(data_file, tmp_path):
 def test_kitti_94_95_cli_gicp_equals_small_gicp(data_file, tmp_path):
     from jaxslam.io.pointcloud import read_kitti_bin
 
-    f94, f95 = (
-        data_file("lidar", "kitti00", "000094.bin"),
-        data_file("lidar", "kitti00", "000095.bin"),
-    )
-    P = np.loadtxt(data_file("lidar", "kitti00", "poses_00_cam0.csv"), delimiter=",")
-
-    def h(row):
-        M = np.eye(4)
-        M[:3] = row.reshape(3, 4)
-        return M
-
-    gt = np.linalg.inv(TR) @ np.linalg.inv(h(P[94])) @ h(P[95]) @ TR
+    f94, f95, gt = _kitti_pair(data_file)
     s, T = _cli_icp(f95, f94, tmp_path, "--method", "gicp")
     et, er = _err(T, gt)
     Tsg = _small_gicp(read_kitti_bin(f95).points, read_kitti_bin(f94).points, "GICP")
