@@ -41,6 +41,14 @@ def register(subparsers) -> None:
     )
     r.add_argument("--motor", choices=["dtr", "pwm", "both", "none"], default="dtr")
     r.add_argument("--timeout", type=float, default=2.0)
+    r.add_argument(
+        "--reconnect",
+        type=int,
+        default=0,
+        metavar="N",
+        help="after a disconnect or timeout, reopen the port up to N times (back-off 0.5 s, "
+        "doubling to 8 s); what was recorded is kept either way",
+    )
     r.add_argument("--out", required=True, help="FILE.npz (summary.json and a PNG go beside it)")
     r.set_defaults(func=run_record)
 
@@ -120,76 +128,104 @@ def run_emulate(args: argparse.Namespace) -> int:
     return 0 if emu.error is None else 1
 
 
+_RECORD_STATS = (
+    "bytes_in",
+    "dropped_bytes",
+    "dropped_packets",
+    "overflow_nodes",
+    "stale_bytes",
+    "rejected",
+    "rejected_angle_range",
+    "rejected_quality_distance",
+    "rejected_angle_sequence",
+    "start_flags_cleared",
+    "start_flags_added",
+    "start_flags_missing",
+    "orphan_capsules",
+    "extrapolated_capsules",
+)
+
+
 def run_record(args: argparse.Namespace) -> int:
+    """Record; on a disconnect (after ``--reconnect`` attempts) write what was completed, then
+    raise the driver's error (exit status 2)."""
     from pathlib import Path
 
     import numpy as np
 
     from jaxslam.cli._common import prepare_out, progress, write_summary
     from jaxslam.errors import ConfigError
-    from jaxslam.io.rplidar import RPLidar, scans_to_arrays
+    from jaxslam.io.rplidar import RPLidar, record_scans, scans_to_arrays
     from jaxslam.plot.lidar import plot_scans
 
     if args.scans < 1:
         raise ConfigError(f"--scans must be >= 1, got {args.scans}")
+    if args.reconnect < 0:
+        raise ConfigError(f"--reconnect must be >= 0, got {args.reconnect}")
     path = Path(args.out)
     if path.suffix != ".npz":
         path = path.with_suffix(".npz")
     out = prepare_out(path.parent)
-    scans = []
-    with RPLidar(
-        args.port,
-        args.baudrate,
-        args.timeout,
-        motor=None if args.motor == "none" else args.motor,
-        express_extrapolate=args.extrapolate,
-    ) as d:
-        info = d.get_info()
-        health = d.get_health()
-        bar = progress(total=args.scans, desc="revolutions")
-        for s in d.iter_scans(max_scans=args.scans, express=args.express, timeout=args.timeout):
-            scans.append(s)
-            bar.update(1)
-        bar.close()
-        st = d.stats
+    bar = progress(total=args.scans, desc="revolutions")
+
+    def make_driver():
+        return RPLidar(
+            args.port,
+            args.baudrate,
+            args.timeout,
+            motor=None if args.motor == "none" else args.motor,
+            express_extrapolate=args.extrapolate,
+        )
+
+    rec = record_scans(
+        make_driver,
+        args.scans,
+        express=args.express,
+        timeout=args.timeout,
+        reconnect=args.reconnect,
+        on_scan=lambda _: bar.update(1),
+    )
+    bar.close()
+    if rec.error is not None and not rec.scans:
+        raise rec.error  # nothing recorded: the error alone (e.g. the port cannot be opened)
+    scans, st = rec.scans, rec.stats
     arr = scans_to_arrays(scans)
     np.savez_compressed(
         path,
         **arr,
-        dropped_packets=st["dropped_packets"],
-        dropped_bytes=st["dropped_bytes"],
-        overflow_nodes=st["overflow_nodes"],
-        lost=np.array([s.lost for s in scans]),
+        dropped_packets=st.get("dropped_packets", 0),
+        dropped_bytes=st.get("dropped_bytes", 0),
+        overflow_nodes=st.get("overflow_nodes", 0),
+        rejected_nodes=st.get("rejected", 0),
+        lost=np.array([s.lost for s in scans], np.int64),
         express=args.express,
     )
     png = plot_scans(
         arr, out / (path.stem + ".png"), title=f"{path.name}: {len(scans)} revolutions"
     )
+    info, health = rec.info, rec.health
     write_summary(
         out,
         {
             "file": str(path),
             "png": str(png),
             "scans": len(scans),
+            "scans_requested": args.scans,
+            "complete": rec.error is None,
+            "error": None if rec.error is None else f"{type(rec.error).__name__}: {rec.error}",
+            "reconnects": rec.reconnects,
             "points": int(arr["count"].sum()),
-            "model": info.model,
-            "firmware": info.firmware_str,
-            "hardware": info.hardware,
-            "serial_number": info.serial_number,
-            "health": health.status_str,
+            "model": None if info is None else info.model,
+            "firmware": None if info is None else info.firmware_str,
+            "hardware": None if info is None else info.hardware,
+            "serial_number": None if info is None else info.serial_number,
+            "health": None if health is None else health.status_str,
             "express": args.express,
-            **{
-                k: st[k]
-                for k in (
-                    "bytes_in",
-                    "dropped_bytes",
-                    "dropped_packets",
-                    "overflow_nodes",
-                    "stale_bytes",
-                )
-            },
+            **{k: st.get(k, 0) for k in _RECORD_STATS},
         },
     )
+    if rec.error is not None:
+        raise rec.error
     return 0
 
 
@@ -204,8 +240,15 @@ def _load_recording(file: str) -> dict:
     if not p.exists():
         raise DataFormatError(p, None, "file not found")
     try:
-        z = np.load(p, allow_pickle=False)
-        arr = {k: z[k] for k in z.files}
+        # allow_pickle=False: loading a recording never runs code from the file
+        with np.load(p, allow_pickle=False) as z:
+            arr = {k: z[k] for k in z.files}
+    except ValueError as e:
+        if "pickle" in str(e):
+            raise DataFormatError(
+                p, None, "holds pickled Python objects, which are never loaded (not a recording)"
+            ) from e
+        raise DataFormatError(p, None, f"not a readable .npz: {e}") from e
     except Exception as e:  # noqa: BLE001 - any unreadable file
         raise DataFormatError(p, None, f"not a readable .npz: {e}") from e
     need = ("angle_rad", "range_m", "quality", "count", "dropped_packets", "dropped_bytes")

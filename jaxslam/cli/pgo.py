@@ -9,7 +9,13 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "pgo",
         help="pose-graph optimisation of a g2o/TORO file (JAX or GTSAM backend)",
-        description="Optimise a pose graph; writes optimized.g2o, before_after.png, summary.json.",
+        description="Optimise a pose graph; writes optimized.g2o, before_after.png, summary.json. "
+        "Timings in summary.json mean the same for both backends: time_s (= solve_s) is the "
+        "wall time of one cold solve (JAX: the compiled solver's call with the symbolic-factorisation "
+        "cache cleared; "
+        "GTSAM: optimiser construction and optimize()), excluding file loading; prepare_s is the "
+        "one-off set-up before it (JAX: jit compilation; GTSAM: conversion to a "
+        "NonlinearFactorGraph); load_s is reading the file; total_s is load + prepare + solve.",
     )
     p.add_argument("file", help="g2o or TORO file (VERTEX_SE2/EDGE_SE2, SE3:QUAT, EDGE2/EDGE3 ...)")
     p.add_argument("--backend", choices=("jax", "gtsam"), default="jax")
@@ -30,6 +36,13 @@ def register(subparsers) -> None:
         metavar="W",
         help="use W * I for edges without an information matrix (else such files fail)",
     )
+    p.add_argument(
+        "--bad-information",
+        choices=("error", "nearest", "drop"),
+        default="error",
+        help="edges whose information is not positive definite: fail (default), use the nearest "
+        "positive-definite matrix, or drop the edge (each is named in summary.json)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -44,7 +57,7 @@ def run(args) -> int:
     from jaxslam.errors import ConfigError
     from jaxslam.io.g2o import load_posegraph, write_g2o
     from jaxslam.plot.posegraph import plot_before_after
-    from jaxslam.posegraph import SolverConfig, optimize, poses_to_array
+    from jaxslam.posegraph import SolverConfig, poses_to_array
     from jaxslam.posegraph.solver import ResultCode
 
     jax.config.update("jax_enable_x64", True)  # the CLI is an application: float64 like GTSAM
@@ -54,7 +67,9 @@ def run(args) -> int:
         if not args.default_information > 0:
             raise ConfigError("--default-information must be > 0")
         kw["default_information"] = args.default_information * np.eye(6)  # EDGE3 (3D) only
-    graph, data = load_posegraph(args.file, **kw)
+    t_load = time.perf_counter()
+    graph, data = load_posegraph(args.file, on_bad_information=args.bad_information, **kw)
+    load_s = time.perf_counter() - t_load
     cfg = SolverConfig(
         method=args.method,
         max_iterations=args.max_iterations,
@@ -62,20 +77,27 @@ def run(args) -> int:
         kernel_k=args.robust_k,
         damping=args.damping,
     )
-    compile_s = 0.0
+    # the same quantities for both backends (see the description): prepare (one-off), solve (one
+    # cold solve, what a user solving this graph once pays after set-up)
     if args.backend == "jax":
         from jaxslam.posegraph import solve_jit
 
         t0 = time.perf_counter()
         compiled = solve_jit.lower(graph, cfg).compile()
-        compile_s = time.perf_counter() - t0
+        prepare_s = time.perf_counter() - t0
+        from jaxslam.posegraph.linsolve import clear_cache
+
+        clear_cache()  # cold: the symbolic analysis is paid inside the solve, as GTSAM's ordering is
         t0 = time.perf_counter()
         res = compiled(graph)
         jax.block_until_ready(res.final_error)
+        solve_s = time.perf_counter() - t0
     else:
+        from jaxslam.posegraph.gtsam_backend import optimize_gtsam
+
         t0 = time.perf_counter()
-        res = optimize(graph, cfg, backend="gtsam")
-    dt = time.perf_counter() - t0
+        res, solve_s = optimize_gtsam(graph, cfg)  # solve_s: optimiser construction + optimize()
+        prepare_s = time.perf_counter() - t0 - solve_s  # conversion and the initial error
     N = data.num_poses
     after = poses_to_array(res.values.poses)[:N]
     write_g2o(out / "optimized.g2o", data, poses=after)
@@ -102,8 +124,19 @@ def run(args) -> int:
             "final_error": float(res.final_error),
             "iterations": int(res.iterations),
             "result": ResultCode.NAMES.get(code, str(code)),
-            "time_s": dt,
-            "compile_s": compile_s,
+            "time_s": solve_s,
+            "solve_s": solve_s,
+            "prepare_s": prepare_s,
+            "prepare": "jit compilation" if args.backend == "jax" else "conversion to GTSAM",
+            "load_s": load_s,
+            "total_s": load_s + prepare_s + solve_s,
+            "compile_s": prepare_s if args.backend == "jax" else 0.0,
+            "bad_information": {
+                "policy": args.bad_information,
+                "repaired": data.repaired_edges,
+                "dropped": data.dropped_edges,
+                "edges": [b.as_dict() for b in data.bad_information],
+            },
         },
     )
     return 0 if code == ResultCode.CONVERGED else 1

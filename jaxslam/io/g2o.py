@@ -41,6 +41,14 @@ Malformed input raises :class:`~jaxslam.errors.DataFormatError` with the file an
 tag, wrong token count, non-numeric or non-finite value, information that is not positive
 definite, an edge to an unknown vertex (in a file that has vertex records), a duplicate vertex,
 a zero quaternion, or a file with no edges.
+
+Information that is not positive definite is an error by default. Some public benchmark files
+carry such edges (GTSAM's loader factors them without checking); ``on_bad_information`` then
+chooses ``"nearest"`` (the nearest symmetric matrix, in Frobenius norm, whose eigenvalues are at
+least ``PD_FLOOR_REL`` times its largest |eigenvalue|: the eigenvalues are clipped, Higham 1988,
+"Computing a nearest symmetric positive semidefinite matrix") or ``"drop"`` (the edge is left out;
+chained initial values still use it). Every edge so handled is listed in
+:attr:`G2OData.bad_information`.
 """
 
 from __future__ import annotations
@@ -48,6 +56,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -56,12 +65,58 @@ from jaxslam.io._text import iter_lines, parse_floats
 
 __all__ = [
     "G2OData",
+    "BadInformation",
+    "nearest_pd",
+    "PD_FLOOR_REL",
     "read_g2o",
     "write_g2o",
     "upper_to_sym",
     "sym_to_upper",
     "load_posegraph",
 ]
+
+
+PD_FLOOR_REL = 1e-9  # "nearest": smallest eigenvalue kept, relative to the largest |eigenvalue|
+_BAD_POLICIES = ("error", "nearest", "drop")
+
+
+class BadInformation(NamedTuple):
+    """An edge whose information matrix was not positive definite, and what was done with it.
+
+    Attributes:
+        line: 1-based line of the record in the file.
+        tag: the record tag (``EDGE_SE3:QUAT``, ...).
+        vertex_i, vertex_j: the vertex ids the edge joins (pose id, landmark id for
+            ``EDGE_SE2_XY``).
+        action: ``"nearest"`` (repaired) or ``"drop"`` (left out).
+        min_eigenvalue: smallest eigenvalue of the matrix as read.
+        change_frobenius: Frobenius norm of (repaired - read); 0 for dropped edges.
+    """
+
+    line: int
+    tag: str
+    vertex_i: int
+    vertex_j: int
+    action: str
+    min_eigenvalue: float
+    change_frobenius: float
+
+    def as_dict(self) -> dict:
+        return self._asdict()
+
+
+def nearest_pd(m: np.ndarray, floor_rel: float = PD_FLOOR_REL) -> np.ndarray:
+    """Nearest symmetric matrix (Frobenius norm) with eigenvalues >= ``floor_rel * max|eig|``.
+
+    The symmetric part of ``m`` is decomposed and its eigenvalues are clipped from below: for a
+    symmetric matrix this is the Frobenius-nearest one in the set (Higham 1988).
+    """
+    a = 0.5 * (m + m.T)
+    w, v = np.linalg.eigh(a)
+    scale = float(np.max(np.abs(w)))
+    floor = floor_rel * scale if scale > 0 else 1.0
+    out = (v * np.maximum(w, floor)) @ v.T
+    return 0.5 * (out + out.T)
 
 
 @dataclass
@@ -84,6 +139,8 @@ class G2OData:
         fixed: ids named by ``FIX`` records.
         skipped: counts of records that were accepted but not used (``EQUIV``, ``FIX``).
         path: the file read.
+        bad_information: the edges whose information was not positive definite and was
+            repaired or dropped (``on_bad_information``), in file order.
     """
 
     dim: int
@@ -103,6 +160,15 @@ class G2OData:
     fixed: tuple[int, ...] = ()
     skipped: dict[str, int] = field(default_factory=dict)
     path: str | None = None
+    bad_information: tuple[BadInformation, ...] = ()
+
+    @property
+    def repaired_edges(self) -> int:
+        return sum(b.action == "nearest" for b in self.bad_information)
+
+    @property
+    def dropped_edges(self) -> int:
+        return sum(b.action == "drop" for b in self.bad_information)
 
     @property
     def num_poses(self) -> int:
@@ -207,6 +273,7 @@ def read_g2o(
     *,
     toro_noise: str = "auto",
     default_information: np.ndarray | None = None,
+    on_bad_information: str = "error",
 ) -> G2OData:
     """Read a g2o or TORO pose-graph file.
 
@@ -217,6 +284,9 @@ def read_g2o(
         default_information: information matrix (d, d) to use for edges that carry none
             (``EDGE3`` with 9 tokens, e.g. GTSAM's ``sphere_smallnoise.graph``). Without it such
             a file raises. ``np.eye(6)`` is the usual explicit choice.
+        on_bad_information: an information matrix that is finite but not positive definite:
+            ``"error"`` (raise), ``"nearest"`` (replace it by :func:`nearest_pd`) or ``"drop"``
+            (leave the edge out). Handled edges are listed in ``bad_information``.
 
     Returns:
         A :class:`G2OData`.
@@ -228,7 +298,15 @@ def read_g2o(
         raise DataFormatError(
             path, None, f"toro_noise must be auto|information|covariance, got {toro_noise!r}"
         )
+    if on_bad_information not in _BAD_POLICIES:
+        raise DataFormatError(
+            path,
+            None,
+            f"on_bad_information must be error|nearest|drop, got {on_bad_information!r}",
+        )
     path = Path(path)
+    bad: list[BadInformation] = []
+    dropped_lines: set[int] = set()
     if default_information is not None:
         default_information = np.asarray(default_information, dtype=np.float64)
     verts: dict[int, list[float]] = {}
@@ -323,8 +401,26 @@ def read_g2o(
             _dim(2, line)
             meas = vals[:2]
             info = upper_to_sym(vals[2:], 2)
-        if not np.all(np.isfinite(info)) or np.min(np.linalg.eigvalsh(info)) <= 0:
-            raise DataFormatError(path, line, "information matrix is not positive definite")
+        info = np.asarray(info, dtype=np.float64)
+        if not np.all(np.isfinite(info)):
+            raise DataFormatError(path, line, "information matrix is not finite")
+        min_eig = float(np.min(np.linalg.eigvalsh(info)))
+        if min_eig <= 0:
+            if on_bad_information == "error":
+                raise DataFormatError(
+                    path,
+                    line,
+                    f"information matrix is not positive definite (smallest eigenvalue "
+                    f"{min_eig:.6g}); pass on_bad_information='nearest' or 'drop' to load anyway",
+                )
+            if on_bad_information == "nearest":
+                fixed_info = nearest_pd(info)
+                change = float(np.linalg.norm(fixed_info - info))
+                info = fixed_info
+            else:
+                change = 0.0
+                dropped_lines.add(line)
+            bad.append(BadInformation(line, tag, a, b, on_bad_information, min_eig, change))
         if tag == "EDGE_SE2_XY":
             lm_edges.append((a, b, meas, info, line))
         else:
@@ -342,6 +438,11 @@ def read_g2o(
                     raise DataFormatError(path, line, f"edge refers to unknown vertex {v}")
     else:
         verts = _chain(edges, dim)
+    if dropped_lines:  # dropped after chaining: the measurement still sets initial values
+        edges = [e for e in edges if e[4] not in dropped_lines]
+        lm_edges = [e for e in lm_edges if e[4] not in dropped_lines]
+        if not edges and not lm_edges:
+            raise DataFormatError(path, None, "no edge records left after dropping bad information")
     for a, b, _, _, line in lm_edges:
         if a not in verts:
             raise DataFormatError(path, line, f"landmark edge refers to unknown pose {a}")
@@ -381,6 +482,7 @@ def read_g2o(
         fixed=tuple(fixed),
         skipped=skipped,
         path=str(path),
+        bad_information=tuple(bad),
     )
 
 

@@ -50,8 +50,18 @@ def _check_file(path: Path) -> None:
         raise DataFormatError(path, None, "file does not exist")
 
 
+def _finite_fields(path, fields: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Refuse a non-finite value in a float field (intensity, normals, ...), naming it."""
+    for name, v in fields.items():
+        if v.dtype.kind == "f" and not np.all(np.isfinite(v)):
+            i = int(np.argmax(~np.isfinite(v)))
+            raise DataFormatError(path, None, f"field {name!r} of point {i} is not finite: {v[i]}")
+    return fields
+
+
 def _finite_xyz(path, xyz: np.ndarray) -> np.ndarray:
-    xyz = np.asarray(xyz, dtype=np.float64)
+    with np.errstate(invalid="ignore"):  # NaN bit patterns are reported below, not warned
+        xyz = np.asarray(xyz, dtype=np.float64)
     bad = ~np.all(np.isfinite(xyz), axis=1)
     if np.any(bad):
         i = int(np.argmax(bad))
@@ -76,7 +86,9 @@ def read_kitti_bin(path: str | Path) -> PointCloudFile:
         )
     a = np.frombuffer(raw, dtype="<f4").reshape(-1, 4)
     return PointCloudFile(
-        _finite_xyz(path, a[:, :3]), {"intensity": a[:, 3].astype(np.float64)}, str(path)
+        _finite_xyz(path, a[:, :3]),
+        _finite_fields(path, {"intensity": a[:, 3].astype(np.float64)}),
+        str(path),
     )
 
 
@@ -192,12 +204,13 @@ def read_ply(path: str | Path) -> PointCloudFile:
                 path, None, f"binary body has {len(body)} bytes, {need} needed for {n} vertices"
             )
         rec = np.frombuffer(body, dtype=dt, count=n, offset=skip_bytes)
-        cols = {p: rec[p].astype(np.float64) for p in pnames}
+        with np.errstate(invalid="ignore"):  # non-finite values are refused below
+            cols = {p: rec[p].astype(np.float64) for p in pnames}
     xyz = _finite_xyz(path, np.stack([cols["x"], cols["y"], cols["z"]], -1))
     other = {k: v for k, v in cols.items() if k not in ("x", "y", "z")}
     if "scalar_intensity" in other and "intensity" not in other:
         other["intensity"] = other["scalar_intensity"]
-    return PointCloudFile(xyz, other, str(path))
+    return PointCloudFile(xyz, _finite_fields(path, other), str(path))
 
 
 # ----------------------------------------------------------------------------------------- PCD
@@ -292,6 +305,7 @@ def read_pcd(path: str | Path) -> PointCloudFile:
     keep = ~np.any(np.isnan(xyz), axis=1)
     xyz = _finite_xyz(path, xyz[keep])
     other = {k: v[keep] for k, v in cols.items() if k not in ("x", "y", "z")}
+    # other fields keep NaN: PCL writes NaN normals/curvature where they are undefined
     return PointCloudFile(xyz, other, str(path))
 
 

@@ -19,7 +19,11 @@ coming, then the request), the descriptor is searched for past stale bytes and c
 the one expected, a reader thread drains the port into a bounded queue (overflow is counted, never
 blocks the port, so the stream stays aligned), and every failure reaches the caller as a named error
 (:class:`~jaxslam.errors.RPLidarTimeout`, :class:`~jaxslam.errors.RPLidarProtocolError`,
-:class:`~jaxslam.errors.RPLidarError`).
+:class:`~jaxslam.errors.RPLidarError`). Standard nodes that pass the byte checks but that the
+device cannot send (angle >= 360 deg, out of sequence, quality/distance mismatch) are rejected by
+the parser's :class:`~jaxslam.io.rplidar_protocol.NodeScreen` and counted in :attr:`RPLidar.stats`.
+:func:`record_scans` keeps the completed revolutions when the device goes away and can reconnect
+with a bounded back-off.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ __all__ = [
     "Health",
     "SampleRate",
     "group_scans",
+    "Recording",
+    "record_scans",
     "scan_to_points",
     "scans_to_padded",
     "scans_to_arrays",
@@ -670,9 +676,7 @@ class RPLidar:
             for nodes, lost in self.iter_nodes(timeout):
                 if carry is not None:
                     carry_lost += lost
-                full, carry_new = group_scans(
-                    nodes, carry, prev_angle, split_on_wrap=self.scanning == "express"
-                )
+                full, carry_new = group_scans(nodes, carry, prev_angle, split_on_wrap=True)
                 if len(nodes):
                     prev_angle = int(nodes.angle_q6[-1])
                 for k, rev in enumerate(full):
@@ -694,6 +698,90 @@ class RPLidar:
                 self.stop()
             except RPLidarError:
                 pass  # the port may be gone; the original error (if any) propagates
+
+
+# --------------------------------------------------------------------------- recording
+class Recording(NamedTuple):
+    """What :func:`record_scans` got.
+
+    Attributes:
+        scans: the completed revolutions, in order (across reconnections).
+        stats: the counters of every scan session added up (see :attr:`RPLidar.stats`).
+        info, health: the device's answers (first session that gave them; ``None`` if none did).
+        error: the error that ended the recording early (``None`` when complete).
+        reconnects: reconnection attempts made.
+    """
+
+    scans: list[Scan]
+    stats: dict[str, int]
+    info: DeviceInfo | None
+    health: Health | None
+    error: RPLidarError | None
+    reconnects: int
+
+
+def record_scans(
+    make_driver,
+    n_scans: int,
+    *,
+    express: bool = False,
+    timeout: float | None = None,
+    reconnect: int = 0,
+    backoff_s: float = 0.5,
+    max_backoff_s: float = 8.0,
+    on_scan=None,
+    sleep=time.sleep,
+) -> Recording:
+    """Record ``n_scans`` revolutions, keeping what was completed when the device goes away.
+
+    A failure (disconnect, timeout, protocol error) ends the session; the completed revolutions
+    are kept (the unfinished one is lost) and, with ``reconnect > 0``, a new driver is made and
+    the recording goes on after waiting ``backoff_s``, doubling up to ``max_backoff_s`` per
+    attempt, at most ``reconnect`` attempts in all.
+
+    Args:
+        make_driver: ``() -> RPLidar`` (not yet connected), called once per session.
+        n_scans: revolutions wanted.
+        express, timeout: passed to :meth:`RPLidar.iter_scans`.
+        reconnect: reconnection attempts allowed after a failure.
+        on_scan: called with each revolution as it completes (e.g. a progress bar).
+        sleep: the wait function (tests pass a fake).
+
+    Returns:
+        A :class:`Recording`; ``error`` says why it is short, if it is.
+    """
+    if n_scans < 1 or reconnect < 0 or backoff_s < 0:
+        raise RPLidarError("n_scans must be >= 1, reconnect >= 0 and backoff_s >= 0")
+    scans: list[Scan] = []
+    totals: dict[str, int] = {}
+    info = health = None
+    error: RPLidarError | None = None
+    attempts = 0
+    while len(scans) < n_scans:
+        d = None
+        try:
+            d = make_driver()
+            with d:
+                if info is None:
+                    info, health = d.get_info(), d.get_health()
+                for sc in d.iter_scans(
+                    max_scans=n_scans - len(scans), express=express, timeout=timeout
+                ):
+                    scans.append(sc)
+                    if on_scan is not None:
+                        on_scan(sc)
+            error = None
+        except RPLidarError as e:
+            error = e
+        finally:
+            if d is not None and d._parser is not None:
+                for k, v in d.stats.items():
+                    totals[k] = totals.get(k, 0) + int(v)
+        if error is None or attempts >= reconnect:
+            break
+        sleep(min(backoff_s * 2**attempts, max_backoff_s))
+        attempts += 1
+    return Recording(scans, totals, info, health, error, attempts)
 
 
 # --------------------------------------------------------------------------- calibration

@@ -369,6 +369,26 @@ class RPLidarEmulator:
         self._cap_angle = float(self._rng.uniform(0, 360))
         self._next_emit = time.monotonic()
 
+    def stream(self, n_packets: int, mode: str = "standard") -> bytes:
+        """Bytes of one scan session of ``n_packets`` packets with the faults applied, without a
+        pty (offline measurements); logged in :attr:`log` like a served session.
+
+        Raises:
+            ConfigError: ``mode`` is not ``"standard"`` or ``"express"``, or the emulator serves.
+        """
+        if mode not in ("standard", "express"):
+            raise ConfigError(f"mode must be 'standard' or 'express', got {mode!r}")
+        if self._thread is not None:
+            raise ConfigError("stream() is for an emulator that is not serving")
+        self._begin_scan(mode)
+        pkts, truth = self._standard(n_packets) if mode == "standard" else self._express(n_packets)
+        self._out.clear()
+        self._emit_packets(pkts, truth)
+        data = bytes(self._out)
+        self._out.clear()
+        self._mode = None
+        return data
+
     # ------------------------------------------------------------------ data generation
     def _generate(self) -> None:
         if len(self._out) > 16384:  # the client is not reading

@@ -18,6 +18,15 @@ Follows the Slamtec RPLIDAR protocol (interface protocol document and the public
 The stream parsers resynchronise on corruption, count every dropped byte and packet, and never
 raise on arbitrary input: they only drop bytes. Counters always satisfy
 ``bytes_in == bytes_accepted + dropped_bytes + pending``.
+
+Standard nodes carry 2 check bits in 40, so most corruption passes the byte checks. The standard
+parser therefore screens the nodes that pass them (:class:`NodeScreen`) against what the device
+can send: an angle below 360 deg; distance 0 (no return) exactly when quality is 0 (the protocol
+document: distance 0 marks an invalid sample; the SDK's own conversion of express samples sets
+quality 0 exactly there); an angle in sequence with its neighbours (samples come at a fixed rate
+from a spinning head, so a sample's angle lies between its neighbours', at the fraction its
+position says); and a start flag only where a revolution can begin (near 0 deg). Each kind of
+rejection and flag repair is counted in :class:`ParserStats`.
 """
 
 from __future__ import annotations
@@ -72,6 +81,7 @@ __all__ = [
     "decode_capsule_pairs",
     "StandardParser",
     "ExpressParser",
+    "NodeScreen",
     "empty_nodes",
     "concat_nodes",
 ]
@@ -420,9 +430,29 @@ class ParserStats:
     orphan_capsules: int = 0  # express: valid capsules not decodable (no adjacent successor)
     extrapolated_capsules: int = 0  # express: decoded with the last angle step (extrapolate=True)
     pending: int = 0
+    # standard, NodeScreen: nodes that passed the byte checks but that the device cannot send
+    rejected_angle_range: int = 0  # angle >= 360 deg
+    rejected_quality_distance: int = 0  # distance 0 with quality > 0, or the reverse
+    rejected_angle_sequence: int = 0  # angle not between its neighbours' (out of sequence)
+    start_flags_cleared: int = 0  # start flag on a node far from 0 deg (the angles contradict it)
+    start_flags_added: int = 0  # flag restored on the sample right after the wrap past 0 deg
+    start_flags_missing: int = 0  # a wrap without a flag whose flagged sample may have been lost
+    screen_pending: int = 0  # nodes waiting for the neighbours that decide them
+
+    @property
+    def rejected(self) -> int:
+        """Nodes rejected by the screen, all kinds (``packets == nodes + rejected +
+        screen_pending``)."""
+        return (
+            self.rejected_angle_range
+            + self.rejected_quality_distance
+            + self.rejected_angle_sequence
+        )
 
     def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+        d = dict(self.__dict__)
+        d["rejected"] = self.rejected
+        return d
 
 
 class _ParserBase:
@@ -459,28 +489,61 @@ class StandardParser(_ParserBase):
     (``margin``). Corruption that keeps the alignment therefore never costs an intact node; a
     dropped or inserted byte can cost the few nodes around it until the phase is found again.
 
+    Nodes that pass the byte checks then go through a :class:`NodeScreen` (``screen=True``,
+    the default), which holds back ``NodeScreen.SIDE`` more nodes of look-ahead.
+
     Args:
         window: look-ahead in nodes; nodes are emitted once ``window`` nodes follow them (or on
             ``flush``).
         margin: how many more valid nodes another phase must show before the phase moves.
+        screen: reject nodes the device cannot send (see :class:`NodeScreen`); ``False``
+            delivers every node that passes the byte checks.
+        angle_tolerance: passed to :class:`NodeScreen`.
+
+    Attributes:
+        offsets: (K,) stream byte offset of each node returned by the last ``feed``.
     """
 
     packet_size = NODE_SIZE
 
-    def __init__(self, window: int = 8, margin: int = 2) -> None:
+    def __init__(
+        self,
+        window: int = 8,
+        margin: int = 2,
+        *,
+        screen: bool = True,
+        angle_tolerance: float = 0.25,
+    ) -> None:
         super().__init__()
         if window < 2 or margin < 1:
             raise RPLidarProtocolError("window must be >= 2 and margin >= 1")
         self.window = int(window)
         self.margin = int(margin)
+        self.screen = NodeScreen(self.stats, angle_tolerance) if screen else None
+        self._offset = 0  # stream offset of self._buf[0]
+        self.offsets = np.zeros(0, np.int64)
+
+    def reset(self) -> None:
+        self._offset += len(self._buf)
+        super().reset()
+        if self.screen is not None:
+            self.screen.reset()
 
     def feed(self, data: bytes, final: bool = False, idle: bool = False) -> Nodes:
-        """Add bytes; return the nodes now complete.
+        """Add bytes; return the nodes now complete (and screened).
 
         ``final`` decodes the tail with a partial look-ahead and drops an incomplete last node;
         ``idle`` (the line went quiet) decodes with a partial look-ahead but keeps the
         incomplete tail pending.
         """
+        nodes, offsets = self._feed_raw(data, final, idle)
+        if self.screen is not None:
+            nodes, offsets = self.screen.feed(nodes, offsets, final or idle)
+        self.stats.nodes += len(nodes)
+        self.offsets = offsets
+        return nodes
+
+    def _feed_raw(self, data: bytes, final: bool, idle: bool) -> tuple[Nodes, np.ndarray]:
         self.stats.bytes_in += len(data)
         self._buf += data
         n = len(self._buf)
@@ -490,11 +553,12 @@ class StandardParser(_ParserBase):
         if n < NODE_SIZE or (not partial and n < need):
             if final and n:
                 self._drop(n)
+                self._offset += n
                 self._buf.clear()
             if final:
                 self._close_run()
             self.stats.pending = len(self._buf)
-            return empty_nodes()
+            return empty_nodes(), np.zeros(0, np.int64)
         b = np.frombuffer(bytes(self._buf), np.uint8)
         valid = _valid_mask(b)  # valid[i]: a node could start at i (length n - 4)
         nv = valid.shape[0]
@@ -568,7 +632,9 @@ class StandardParser(_ParserBase):
         if idx is None or idx.shape[0] == 0:
             out = empty_nodes()
             k = 0
+            offsets = np.zeros(0, np.int64)
         else:
+            offsets = self._offset + idx.astype(np.int64)
             k = int(idx.shape[0])
             if int(idx[-1]) - int(idx[0]) == NODE_SIZE * (k - 1):  # one contiguous run
                 mat = b[int(idx[0]) : int(idx[0]) + NODE_SIZE * k].reshape(k, NODE_SIZE)
@@ -576,15 +642,219 @@ class StandardParser(_ParserBase):
                 mat = b[idx[:, None] + np.arange(NODE_SIZE)[None, :]]
             out = _nodes_from_matrix(mat)
         del self._buf[:pos]
+        self._offset += pos
         st.bytes_accepted += NODE_SIZE * k
         st.packets += k
-        st.nodes += k
         st.pending = len(self._buf)
-        return out
+        return out, offsets
 
     def flush(self) -> Nodes:
         """Decode what is left (partial look-ahead) and drop an incomplete tail (counted)."""
         return self.feed(b"", final=True)
+
+
+class NodeScreen:
+    """Rejects standard nodes that passed the byte checks but that the device cannot send.
+
+    Checks, in order (each rejection counted in the :class:`ParserStats` given):
+
+    1. ``angle >= 360 deg`` (``rejected_angle_range``);
+    2. distance 0 with quality > 0 or distance > 0 with quality 0 (``rejected_quality_distance``);
+    3. sequence (``rejected_angle_sequence``): node ``i`` is kept when, for some predecessor ``p``
+       and successor ``q`` among its ``SIDE`` nearest on each side (stream positions ``s`` from
+       the byte offsets, so dropped nodes leave gaps), the forward angle ``D = a_q - a_p`` (mod
+       360) is positive, at most ``MAX_STEP_DEG`` per sample, and ``a_i - a_p`` (mod 360) is
+       within ``angle_tolerance`` samples of ``D (s_i - s_p) / (s_q - s_p)``. Neighbours that
+       are themselves corrupted fail their pairs, and an intact node keeps one clean pair
+       unless ``SIDE`` neighbours in a row on one side are corrupted. At the ends of the stream
+       (fewer than ``SIDE`` nodes on one side) the node may also pass as the end of a triple;
+    4. start flags: cleared where the angles contradict them, on a node farther than
+       ``WRAP_DEG`` from 0 deg or not the first kept node past the wrap of the angles through
+       0 deg (``start_flags_cleared``); set on the first node past the wrap when the node before
+       it is the sample right before (``start_flags_added``), else counted
+       (``start_flags_missing``) and left to the grouping (:func:`jaxslam.io.rplidar.group_scans`
+       with ``split_on_wrap``).
+
+    What it cannot see: a corrupted distance byte (distances carry no redundancy), a quality
+    changed to another non-zero value, and an angle moved by less than ``angle_tolerance``
+    samples.
+
+    Args:
+        stats: the counters to update.
+        angle_tolerance: allowed deviation from the interpolated angle, in sample spacings.
+    """
+
+    SIDE = 3
+    MAX_STEP_DEG = 5.0  # A1: 2,000 samples/s at <= 10 Hz is 1.8 deg per sample
+    WRAP_DEG = 30.0
+    ABS_TOL_Q6 = 2  # angle quantisation and jitter floor (1/64 deg units)
+
+    def __init__(self, stats: ParserStats, angle_tolerance: float = 0.25) -> None:
+        if not 0 < angle_tolerance < 1:
+            raise RPLidarProtocolError(f"angle_tolerance must be in (0, 1), got {angle_tolerance}")
+        self.stats = stats
+        self.tol = float(angle_tolerance)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the neighbours (a new scan session); held nodes are dropped as rejected."""
+        held = getattr(self, "_held", None)
+        if held is not None and held[0].shape[0]:
+            self.stats.rejected_angle_sequence += int(held[0].shape[0])
+        z = np.zeros(0, np.int64)
+        # context: the last SIDE screened candidates (angle, slot), kept or not
+        self._ctx_a = z
+        self._ctx_s = z
+        # held: candidates waiting for look-ahead: (start, quality, angle, dist, offset)
+        self._held = (np.zeros(0, bool), z, z, z, z)
+        self._last_kept_angle: int | None = None
+        self._last_kept_slot: int | None = None
+        self.stats.screen_pending = 0
+
+    def feed(self, nodes: Nodes, offsets: np.ndarray, partial: bool) -> tuple[Nodes, np.ndarray]:
+        """Screen new nodes; return the ones decided and kept (and their offsets).
+
+        ``partial``: decide every held node with the look-ahead there is (end of data or the line
+        went quiet); otherwise the last ``SIDE`` nodes wait for successors.
+        """
+        st = self.stats
+        if not len(nodes) and not partial:
+            return nodes, np.zeros(0, np.int64)
+        a = np.asarray(nodes.angle_q6, np.int64)
+        q = np.asarray(nodes.quality, np.int64)
+        d = np.asarray(nodes.distance_q2, np.int64)
+        bad_range = a >= 360 * 64
+        bad_qd = ~bad_range & ((d == 0) != (q == 0))
+        st.rejected_angle_range += int(bad_range.sum())
+        st.rejected_quality_distance += int(bad_qd.sum())
+        ok = ~(bad_range | bad_qd)
+        hs, hq, ha, hd, ho = self._held
+        cs = np.concatenate([hs, np.asarray(nodes.start, bool)[ok]])
+        cq = np.concatenate([hq, q[ok]])
+        ca = np.concatenate([ha, a[ok]])
+        cd = np.concatenate([hd, d[ok]])
+        co = np.concatenate([ho, np.asarray(offsets, np.int64)[ok]])
+        n = ca.shape[0]
+        S = self.SIDE
+        ndec = n if partial else max(0, n - S)
+        if ndec == 0:
+            self._held = (cs, cq, ca, cd, co)
+            st.screen_pending = n
+            return empty_nodes(), np.zeros(0, np.int64)
+        slot = (co + NODE_SIZE // 2) // NODE_SIZE  # stream position in samples
+        nc = self._ctx_a.shape[0]
+        A = np.concatenate([self._ctx_a, ca])
+        T = np.concatenate([self._ctx_s, slot])
+        keep = self._sequence_ok(A, T, nc, ndec)
+        st.rejected_angle_sequence += int(ndec - keep.sum())
+        # context for the next call: the last S candidates before the held ones
+        self._ctx_a = A[: nc + ndec][-S:]
+        self._ctx_s = T[: nc + ndec][-S:]
+        self._held = tuple(x[ndec:] for x in (cs, cq, ca, cd, co))
+        st.screen_pending = n - ndec
+        idx = np.flatnonzero(keep)
+        out = Nodes(cs[idx].copy(), cq[idx], ca[idx], cd[idx])
+        self._fix_flags(out, slot[idx])
+        return out, co[idx]
+
+    def _sequence_ok(self, A: np.ndarray, T: np.ndarray, nc: int, ndec: int) -> np.ndarray:
+        """keep[k] for candidates k < ndec (A, T: context + candidates, angles and slots)."""
+        S = self.SIDE
+        full = 360 * 64
+        N = A.shape[0]
+        # padded copies: index shift so that neighbour offsets -S..S are always in range
+        pad_a = np.concatenate([np.zeros(S, np.int64), A, np.zeros(S, np.int64)])
+        pad_t = np.concatenate([np.zeros(S, np.int64), T, np.zeros(S, np.int64)])
+        exists = np.concatenate([np.zeros(S, bool), np.ones(N, bool), np.zeros(S, bool)])
+        i = nc + np.arange(ndec) + S  # positions of the candidates in the padded arrays
+        max_step = self.MAX_STEP_DEG * 64
+
+        def consistent(p, m, r):
+            """Node m between p and r (padded indices, p < m < r in stream order)."""
+            D = (pad_a[r] - pad_a[p]) % full
+            G = pad_t[r] - pad_t[p]
+            g = pad_t[m] - pad_t[p]
+            dm = (pad_a[m] - pad_a[p]) % full
+            good = exists[p] & exists[r] & exists[m] & (G > 0) & (g > 0) & (g < G) & (D > 0)
+            Gs = np.maximum(G, 1)
+            step = D / Gs
+            good &= step <= max_step
+            tol = np.maximum(self.tol * step, self.ABS_TOL_Q6)
+            return good & (np.abs(dm - g * step) <= tol)
+
+        # the nearest pair decides almost every node; the others only where it fails
+        keep = consistent(i - 1, i, i + 1)
+        for kp in range(1, S + 1):
+            for kq in range(1, S + 1):
+                if kp == kq == 1:
+                    continue
+                rest = np.flatnonzero(~keep)
+                if not rest.shape[0]:
+                    break
+                ir = i[rest]
+                keep[rest] = consistent(ir - kp, ir, ir + kq)
+        has_before = np.zeros(ndec, bool)
+        has_after = np.zeros(ndec, bool)
+        for k in range(1, S + 1):
+            has_before |= exists[i - k]
+            has_after |= exists[i + k]
+        # near the ends of the stream (fewer than SIDE neighbours on one side): the node may also
+        # be the first or last of a triple
+        n_before = sum(exists[i - k].astype(np.int64) for k in range(1, S + 1))
+        n_after = sum(exists[i + k].astype(np.int64) for k in range(1, S + 1))
+        ends_first = ~keep & (n_before < S) & has_after
+        ends_last = ~keep & (n_after < S) & has_before
+        if ends_first.any() or ends_last.any():
+            e1 = np.zeros(ndec, bool)
+            e2 = np.zeros(ndec, bool)
+            for k1 in range(1, S):
+                for k2 in range(k1 + 1, S + 1):
+                    e1 |= consistent(i, i + k1, i + k2)
+                    e2 |= consistent(i - k2, i - k1, i)
+            keep |= (ends_first & e1) | (ends_last & e2)
+        keep |= ~has_before & ~has_after  # a lone node: nothing to compare with
+        return keep
+
+    def _fix_flags(self, out: Nodes, slots: np.ndarray) -> None:
+        """Start flags against the angles of the kept nodes (modifies ``out.start``)."""
+        st = self.stats
+        a = out.angle_q6
+        s = out.start
+        k = s.shape[0]
+        if not k:
+            return
+        half = 180 * 64
+        prev = np.empty_like(a)
+        prev[1:] = a[:-1]
+        has_prev = np.ones(k, bool)
+        if self._last_kept_angle is None:
+            prev[0] = a[0]
+            has_prev[0] = False
+        else:
+            prev[0] = self._last_kept_angle
+        wrap_before = has_prev & (prev - a > half)  # the angle passed 0 deg just before
+        near0 = (a < self.WRAP_DEG * 64) | (a > (360 - self.WRAP_DEG) * 64)
+        # a flag the angles contradict: far from 0 deg, or (with a kept node before it to compare)
+        # not on the first node past the wrap (the device flags the first sample of a revolution)
+        wrong = s & (~near0 | (has_prev & ~wrap_before))
+        if wrong.any():
+            st.start_flags_cleared += int(wrong.sum())
+            s[wrong] = False
+        # a wrap without a flag: when the node before it was kept (adjacent samples) this is the
+        # first sample past 0 deg, which the device flags; otherwise the flagged sample may be
+        # the one lost in between, so it is only counted (group_scans(split_on_wrap=True) starts
+        # the revolution at the wrap either way)
+        prev_slot = np.empty_like(slots)
+        prev_slot[1:] = slots[:-1]
+        prev_slot[0] = slots[0] - 2 if self._last_kept_slot is None else self._last_kept_slot
+        unflagged = wrap_before & ~s
+        add = unflagged & (slots - prev_slot == 1)
+        if add.any():
+            st.start_flags_added += int(add.sum())
+            s[add] = True
+        st.start_flags_missing += int((unflagged & ~add).sum())
+        self._last_kept_angle = int(a[-1])
+        self._last_kept_slot = int(slots[-1])
 
 
 class ExpressParser(_ParserBase):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxslam.errors import DataFormatError
-from jaxslam.io.g2o import read_g2o, sym_to_upper, upper_to_sym, write_g2o
+from jaxslam.io.g2o import load_posegraph, read_g2o, sym_to_upper, upper_to_sym, write_g2o
 
 gtsam = pytest.importorskip("gtsam")
 
@@ -194,3 +194,161 @@ def test_malformed_input_names_file_and_line(tmp_path, text, msg):
 def test_missing_file(tmp_path):
     with pytest.raises(DataFormatError, match="does not exist"):
         read_g2o(tmp_path / "nope.g2o")
+
+
+# ----------------------------------------------------------------------------- bad information
+def _bad_information_file(path, n=8, seed=0):
+    """A 3D ring of ``n`` poses (noisy vertices, exact edges, two chords); edge 8 (the closing
+    chord 0-4) carries the SE-Sync benchmark's defect: I11 = 1, I12 = 2.5e6 (not PD)."""
+    rng = np.random.default_rng(seed)
+    truth = [
+        gtsam.Pose3(
+            gtsam.Rot3.Yaw(2 * np.pi * k / n + np.pi / 2),
+            np.array([3 * np.cos(2 * np.pi * k / n), 3 * np.sin(2 * np.pi * k / n), 0.1 * k]),
+        )
+        for k in range(n)
+    ]
+
+    def fmt(v):
+        return " ".join(repr(float(x)) for x in v)
+
+    def quat(r):
+        q = r.toQuaternion()
+        return [q.x(), q.y(), q.z(), q.w()]
+
+    lines = []
+    for k, p in enumerate(truth):
+        noise = gtsam.Pose3(
+            gtsam.Rot3.Rodrigues(*(rng.normal(size=3) * 0.05)), rng.normal(size=3) * 0.2
+        )
+        q = p.compose(noise)
+        lines.append(f"VERTEX_SE3:QUAT {k} {fmt(q.translation())} {fmt(quat(q.rotation()))}")
+    good = np.diag([100.0, 100.0, 100.0, 400.0, 400.0, 400.0])
+    pairs = [(k, k + 1) for k in range(n - 1)] + [(n - 1, 0), (0, 4), (2, 6)]
+    bad = good.copy()
+    bad[0, 0] = 1.0
+    bad[0, 1] = bad[1, 0] = 2.5e6
+    for e, (i, j) in enumerate(pairs):
+        m = truth[i].between(truth[j])
+        info = bad if e == 8 else good
+        lines.append(
+            f"EDGE_SE3:QUAT {i} {j} {fmt(m.translation())} {fmt(quat(m.rotation()))} "
+            f"{fmt(sym_to_upper(info))}"
+        )
+    path.write_text("\n".join(lines) + "\n")
+    return bad, len(truth) + 9  # the bad matrix and its 1-based line
+
+
+def _higham_reference(a, floor):
+    """Nearest symmetric matrix with eigenvalues >= floor by the polar decomposition (Higham 1988,
+    Theorem 2.1, applied to a - floor I): independent of the eigenvalue clipping in the reader."""
+    from scipy.linalg import polar
+
+    b = 0.5 * (a + a.T) - floor * np.eye(a.shape[0])
+    _, h = polar(b)
+    return 0.5 * (b + h) + floor * np.eye(a.shape[0])
+
+
+def test_bad_information_default_is_a_named_error(tmp_path):
+    p = tmp_path / "bad.g2o"
+    _, line = _bad_information_file(p)
+    with pytest.raises(DataFormatError, match="not positive definite") as ei:
+        read_g2o(p)
+    assert ei.value.line == line and ei.value.path == str(p)
+    with pytest.raises(DataFormatError, match="on_bad_information"):
+        read_g2o(p, on_bad_information="ignore")
+
+
+def test_bad_information_nearest_is_pd_and_nearest(tmp_path):
+    from jaxslam.io.g2o import PD_FLOOR_REL
+
+    p = tmp_path / "bad.g2o"
+    bad, line = _bad_information_file(p)
+    d = read_g2o(p, on_bad_information="nearest")
+    assert d.num_edges == 10 and d.repaired_edges == 1 and d.dropped_edges == 0
+    (rec,) = d.bad_information
+    assert (rec.line, rec.tag, rec.vertex_i, rec.vertex_j, rec.action) == (
+        line,
+        "EDGE_SE3:QUAT",
+        0,
+        4,
+        "nearest",
+    )
+    fixed = d.edge_info[8]
+    floor = PD_FLOOR_REL * np.max(np.abs(np.linalg.eigvalsh(bad)))
+    assert rec.min_eigenvalue == pytest.approx(np.linalg.eigvalsh(bad).min(), rel=1e-9)
+    np.testing.assert_allclose(fixed, fixed.T, rtol=0, atol=0)
+    np.linalg.cholesky(fixed)  # positive definite
+    assert np.linalg.eigvalsh(fixed).min() >= floor * (1 - 1e-6)
+    ref = _higham_reference(bad, floor)
+    np.testing.assert_allclose(fixed, ref, rtol=1e-9, atol=1e-9 * np.abs(bad).max())
+    assert rec.change_frobenius == pytest.approx(np.linalg.norm(ref - bad), rel=1e-9)
+    # nothing in the feasible set is closer: random symmetric matrices with eigenvalues >= floor
+    rng = np.random.default_rng(1)
+    dist = np.linalg.norm(fixed - bad)
+    for _ in range(200):
+        q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        w = np.maximum(np.linalg.eigvalsh(bad) + rng.normal(scale=1e5, size=6), floor)
+        cand = (q * w) @ q.T if rng.random() < 0.5 else fixed + rng.normal(size=(6, 6)) * 1e3
+        cand = 0.5 * (cand + cand.T)
+        if np.linalg.eigvalsh(cand).min() >= floor:
+            assert np.linalg.norm(cand - bad) >= dist * (1 - 1e-12)
+    # the good edges are untouched
+    np.testing.assert_array_equal(d.edge_info[0], np.diag([100.0, 100, 100, 400, 400, 400]))
+
+
+def test_bad_information_drop_names_the_edge(tmp_path):
+    p = tmp_path / "bad.g2o"
+    _, line = _bad_information_file(p)
+    d = read_g2o(p, on_bad_information="drop")
+    assert d.num_edges == 9 and d.dropped_edges == 1 and d.repaired_edges == 0
+    assert d.bad_information[0].line == line and d.bad_information[0].action == "drop"
+    pairs = set(zip(d.ids[d.edge_i].tolist(), d.ids[d.edge_j].tolist(), strict=True))
+    assert (0, 4) not in pairs and (2, 6) in pairs
+
+
+@pytest.mark.parametrize("policy", ["nearest", "drop"])
+def test_bad_information_solve_matches_gtsam_loader(tmp_path, policy):
+    """Our solve of the loaded graph equals GTSAM's solve of the same graph read by GTSAM's own
+    loader (the graph as we loaded it, written back: repaired matrix or edge left out). GTSAM
+    also reads the raw file, but factors the non-PD matrix without a check (its noise model's
+    R^T R is not the matrix in the file), so that solve is not the same problem."""
+    from jaxslam.posegraph import optimize, poses_to_array
+
+    p = tmp_path / "bad.g2o"
+    _bad_information_file(p)
+    graph, d = load_posegraph(p, on_bad_information=policy, capacity=(128, 384))
+    res = optimize(graph)
+    ours = poses_to_array(res.values.poses)[: d.num_poses]
+    back = write_g2o(tmp_path / "loaded.g2o", d)
+    fg, vals = gtsam.readG2o(str(back), True)
+    assert fg.size() == d.num_edges
+    fg.add(gtsam.PriorFactorPose3(0, vals.atPose3(0), gtsam.noiseModel.Isotropic.Sigma(6, 1e-4)))
+    lm = gtsam.LevenbergMarquardtParams()
+    lm.setRelativeErrorTol(1e-12)
+    lm.setAbsoluteErrorTol(1e-12)
+    sol = gtsam.LevenbergMarquardtOptimizer(fg, vals, lm).optimize()
+    err_g = fg.error(sol)
+    assert float(res.final_error) == pytest.approx(err_g, rel=1e-5, abs=1e-8)
+    ref = np.array([sol.atPose3(int(k)).translation() for k in d.ids])
+    np.testing.assert_allclose(ours[:, :3], ref, atol=1e-5)
+    assert float(res.final_error) < 1e-3 * float(res.initial_error)
+
+
+def test_pgo_cli_bad_information(tmp_path):
+    import json
+
+    from jaxslam.cli.main import main
+
+    p = tmp_path / "bad.g2o"
+    p.write_text(
+        "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1.1 0 0\nVERTEX_SE2 2 2 0.1 0\n"
+        "EDGE_SE2 0 1 1 0 0 1 0 0 1 0 1\nEDGE_SE2 1 2 1 0 0 1 0 0 1 0 1\n"
+        "EDGE_SE2 0 2 2 0 0 1 2.5e6 0 1 0 1\n"
+    )
+    assert main(["pgo", str(p), "--out", str(tmp_path / "e")]) == 2
+    assert main(["pgo", str(p), "--bad-information", "drop", "--out", str(tmp_path / "d")]) == 0
+    s = json.loads((tmp_path / "d" / "summary.json").read_text())
+    assert s["edges"] == 2 and s["bad_information"]["dropped"] == 1
+    assert s["bad_information"]["edges"][0]["line"] == 6
+    assert s["bad_information"]["edges"][0]["vertex_i"] == 0

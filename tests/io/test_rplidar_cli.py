@@ -122,3 +122,113 @@ def test_record_bad_port(tmp_path, capsys):
         main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r.npz")]) == 2
     )
     assert "cannot open" in capsys.readouterr().err
+
+
+def test_record_disconnect_keeps_completed_scans(tmp_path, capsys):
+    """The device goes away after ~3.3 revolutions: the completed ones are written, the summary
+    says why it is short, the exit status is the named error's (2); --reconnect retries (the pty
+    is gone, so every attempt fails) and is bounded."""
+    from jaxslam.io.rplidar_emulator import Faults
+
+    with RPLidarEmulator(seed=22, realtime=False, faults=Faults(disconnect_after=6000)) as e:
+        rec = tmp_path / "rec.npz"
+        argv = ["lidar", "record", "--port", e.port, "--scans", "10", "--timeout", "0.5"]
+        assert main(argv + ["--reconnect", "1", "--out", str(rec)]) == 2
+    err = capsys.readouterr().err
+    assert "RPLidarError" in err or "RPLidarTimeout" in err
+    z = np.load(rec, allow_pickle=False)
+    summ = json.loads((tmp_path / "summary.json").read_text())
+    assert summ["complete"] is False and summ["error"] and summ["reconnects"] == 1
+    assert summ["scans"] == z["count"].shape[0] == 3  # 6000 bytes = 1200 nodes = 3.33 revolutions
+    assert np.all(np.abs(z["count"] - 360) <= 2)
+    for k in ("rejected", "rejected_angle_range", "rejected_angle_sequence", "start_flags_cleared"):
+        assert k in summ
+
+
+def test_record_scans_reconnects_with_bounded_backoff():
+    from jaxslam.errors import RPLidarError
+    from jaxslam.io.rplidar import RPLidar, record_scans
+    from jaxslam.io.rplidar_emulator import Faults
+
+    waits = []
+    with (
+        RPLidarEmulator(seed=23, realtime=False, faults=Faults(disconnect_after=4000)) as e1,
+        RPLidarEmulator(seed=24, realtime=False) as e2,
+    ):
+        ports = [e1.port, "/nonexistent", e2.port]
+        rec = record_scans(
+            lambda: RPLidar(ports.pop(0), timeout=0.5),
+            5,
+            timeout=0.5,
+            reconnect=3,
+            sleep=waits.append,
+        )
+    assert rec.error is None and len(rec.scans) == 5 and rec.reconnects == 2
+    assert waits == [0.5, 1.0]  # back-off doubles
+    assert all(abs(len(s) - 360) <= 2 for s in rec.scans)
+    assert rec.info is not None and rec.stats["nodes"] >= 5 * 360
+    # bounded: a port that never opens is tried 1 + reconnect times
+    waits.clear()
+    rec = record_scans(lambda: RPLidar("/nonexistent"), 2, reconnect=4, sleep=waits.append)
+    assert isinstance(rec.error, RPLidarError) and "cannot open" in str(rec.error)
+    assert rec.scans == [] and rec.reconnects == 4 and waits == [0.5, 1.0, 2.0, 4.0]
+
+
+class _Payload:
+    """Unpickling this would create the file named in ``marker`` (it must never happen)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_replay_never_unpickles(tmp_path, capsys):
+    import pickle
+
+    marker = tmp_path / "executed"
+    obj = np.empty(1, dtype=object)
+    obj[0] = _Payload(str(marker))
+    f = tmp_path / "evil.npz"
+    np.savez(f, angle_rad=obj, range_m=np.zeros((1, 3)), quality=np.zeros((1, 3)))
+    g = tmp_path / "evil2.npz"
+    g.write_bytes(pickle.dumps(_Payload(str(marker))))  # a bare pickle named like a recording
+    for path in (f, g):
+        assert main(["lidar", "replay", str(path), "--out", str(tmp_path / "o")]) == 2
+        err = capsys.readouterr().err
+        assert "DataFormatError" in err and str(path) in err
+    from jaxslam.cli.lidar import _load_recording
+    from jaxslam.errors import DataFormatError
+
+    with pytest.raises(DataFormatError, match="pickled Python objects"):
+        _load_recording(str(f))
+    with pytest.raises(DataFormatError):
+        _load_recording(str(g))
+    assert not marker.exists()
+
+
+def test_record_at_one_percent_faults_has_no_impossible_angle(tmp_path):
+    """The issue's recording (20 revolutions, ``--faults 0.01``: 1 % corrupted bytes, 0.1 %
+    dropped, stalls, stale bytes) gave angles up to 8.78 rad. Now every angle is below 2 pi and
+    strictly increasing within its revolution, and the summary counts each rejection kind."""
+    from jaxslam.io.rplidar_emulator import Faults
+
+    with RPLidarEmulator(seed=100, realtime=False, faults=Faults.from_rate(0.01)) as e:
+        rec = tmp_path / "rec.npz"
+        argv = ["lidar", "record", "--port", e.port, "--scans", "20", "--out", str(rec)]
+        assert main(argv) == 0
+        corrupted = e.log.bytes_corrupted
+    z = np.load(rec, allow_pickle=False)
+    assert z["count"].shape[0] == 20 and corrupted > 300
+    for a, c in zip(z["angle_rad"], z["count"], strict=True):
+        assert c > 330
+        assert np.all((a[:c] >= 0) & (a[:c] < 2 * np.pi))
+        assert np.all(np.diff(a[:c]) > 0)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["rejected_angle_range"] > 0 and s["rejected_angle_sequence"] > 0
+    assert s["start_flags_cleared"] > 0 and s["complete"] is True
+    assert s["rejected"] == (
+        s["rejected_angle_range"] + s["rejected_quality_distance"] + s["rejected_angle_sequence"]
+    )
+    assert int(z["rejected_nodes"]) == s["rejected"]

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from jaxslam.errors import RPLidarTimeout
+from jaxslam.io import rplidar_protocol as P
 from jaxslam.io.rplidar import RPLidar
 from jaxslam.io.rplidar_emulator import Faults, RPLidarEmulator
 
@@ -76,33 +77,115 @@ def corrupted_run():
         yield emu.log, _table(batches), st
 
 
-def test_one_percent_corruption_every_intact_packet_arrives(corrupted_run):
+ANGLE_TOL_Q6 = 0.25 * 64 + 2  # the screen's default tolerance (a quarter sample) + its floor
+
+
+def _match(got: np.ndarray, sent: list[tuple]) -> np.ndarray:
+    """Index of the sent packet each delivered node is (greedy, in order), allowing a start flag
+    cleared by the screen."""
+    out = np.empty(len(got), np.int64)
+    j = 0
+    for k, r in enumerate(map(tuple, got)):
+        while j < len(sent) and not (sent[j] == r or (sent[j][0] == 1 and (0, *sent[j][1:]) == r)):
+            j += 1
+        assert j < len(sent), f"delivered node {k} {r} was never sent"
+        out[k] = j
+        j += 1
+    return out
+
+
+def test_one_percent_corruption_through_the_driver(corrupted_run):
+    """Over the pty: every intact packet arrives, every delivered node was sent, nothing
+    impossible is delivered, and every node is counted once (delivered, rejected or dropped)."""
     log, got, st = corrupted_run
     assert log.packets == N_PACKETS
-    sent = log.packet_sent
+    sent = [_decode_node(b) for b in log.packet_sent]
+    clean = np.array([_decode_node(b) for b in log.packet_bytes])
     faulty = np.asarray(log.packet_faulty)
-    detected = np.array([not _node_ok(b) for b in sent])
-    # what must arrive: every packet that passes the node checks as sent, in order
-    want = np.array([_decode_node(b) for b, d in zip(sent, detected, strict=True) if not d])
-    np.testing.assert_array_equal(got, want)
-    intact = np.array(
-        [_decode_node(b) for b, f in zip(log.packet_bytes, faulty, strict=True) if not f]
-    )
-    got_set = {tuple(r) for r in got}
-    assert all(tuple(r) in got_set for r in intact)
+    detected = np.array([not _node_ok(b) for b in log.packet_sent])
+    k = _match(got, sent)
+    assert set(np.flatnonzero(~faulty)) <= set(k.tolist())  # every intact packet, in order
+    assert np.all(got[:, 2] < 360 * 64)
+    assert np.abs(got[:, 2] - clean[k, 2]).max() <= 2 * ANGLE_TOL_Q6
+    assert np.all(got[:, 0] == clean[k, 0])  # start flags as the device sent them
+    assert np.all((got[:, 1] == 0) == (got[:, 3] == 0))
     # counts add up
     # all but the GET_HEALTH answer (7 + 3 bytes) and the scan descriptor (7 bytes)
     assert st["bytes_in"] == log.bytes_written - 17
     assert st["bytes_in"] == st["bytes_accepted"] + st["dropped_bytes"] + st["pending"]
-    assert st["pending"] == 0
+    assert st["pending"] == 0 and st["screen_pending"] == 0
     assert st["dropped_packets"] == detected.sum()
     assert st["dropped_bytes"] == 5 * detected.sum()
-    assert st["nodes"] + st["dropped_packets"] == N_PACKETS
+    assert st["packets"] == st["nodes"] + st["rejected"] == len(got) + st["rejected"]
+    assert st["nodes"] + st["rejected"] + st["dropped_packets"] == N_PACKETS
+    assert st["rejected"] == (
+        st["rejected_angle_range"] + st["rejected_quality_distance"] + st["rejected_angle_sequence"]
+    )
+    assert st["rejected_angle_range"] > 0 and st["rejected_angle_sequence"] > 0
     assert 0.03 < faulty.mean() < 0.07  # ~1 - 0.99^5 of the packets were hit
     print(
-        f"\n[fault run] packets {N_PACKETS}, corrupted {faulty.sum()}, detected+dropped "
-        f"{st['dropped_packets']}, undetectable (delivered) {faulty.sum() - detected.sum()}, "
-        f"intact {(~faulty).sum()} all delivered; bytes in {st['bytes_in']}, dropped {st['dropped_bytes']}"
+        f"\n[fault run] packets {N_PACKETS}, corrupted {faulty.sum()}, dropped (byte checks) "
+        f"{st['dropped_packets']}, rejected (screen) {st['rejected']}, delivered {len(got)}, "
+        f"wrong {int(np.any(got != clean[k], 1).sum())}; intact {(~faulty).sum()} all delivered"
+    )
+
+
+def _fields(m: np.ndarray) -> np.ndarray:
+    m = m.astype(np.int64)
+    return np.stack(
+        [m[:, 0] & 1, m[:, 0] >> 2, (m[:, 1] >> 1) | (m[:, 2] << 7), m[:, 3] | (m[:, 4] << 8)], -1
+    )
+
+
+def _corrupted_stream(seed: int, screen: bool, n: int = 18_000):
+    """One emulator stream at 1 % byte corruption through the parser as the reader feeds it."""
+    emu = RPLidarEmulator(seed=seed, faults=Faults(corrupt=0.01), realtime=False)
+    data = emu.stream(n)
+    clean_b = np.frombuffer(b"".join(emu.log.packet_bytes), np.uint8).reshape(-1, 5)
+    sent_b = np.frombuffer(data, np.uint8).reshape(-1, 5)
+    p = P.StandardParser(screen=screen)
+    parts, offs = [], []
+    for i in range(0, len(data), 4096):
+        parts.append(p.feed(data[i : i + 4096]))
+        offs.append(p.offsets)
+    parts.append(p.flush())
+    offs.append(p.offsets)
+    nodes = P.concat_nodes(parts)
+    got = np.stack([nodes.start, nodes.quality, nodes.angle_q6, nodes.distance_q2], -1)
+    return got.astype(np.int64), np.concatenate(offs) // 5, clean_b, sent_b, p.stats
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_corrupted_streams_deliver_only_what_no_check_can_see(seed):
+    """The measurement of benchmarks/rplidar.py (50 streams there, 1 per case here): at 1 % byte
+    corruption no delivered node has an angle >= 360 deg, a wrong start flag or an angle off by
+    more than the screen's tolerance; the wrong-node fraction is at most the share of nodes whose
+    corruption the protocol cannot reveal (computed here from the bytes); no intact node is lost.
+    Without the screen (the parser before) more than 3 % of the delivered nodes are wrong."""
+    got, k, clean_b, sent_b, st = _corrupted_stream(seed, screen=True)
+    clean, sent = _fields(clean_b), _fields(sent_b)
+    ref = clean[k]
+    wrong = np.any(got != ref, 1)
+    hit = np.any(clean_b != sent_b, 1)
+    assert not np.any(got[:, 2] >= 360 * 64)
+    assert np.all(got[:, 0] == ref[:, 0])
+    assert np.abs(got[:, 2] - ref[:, 2]).max() <= 2 * ANGLE_TOL_Q6  # within half a sample
+    assert set(np.flatnonzero(~hit)) <= set(k[~wrong].tolist())  # no intact node lost
+    # the limit: corrupted nodes that pass every check the protocol allows
+    valid = np.array([_node_ok(b.tobytes()) for b in sent_b])
+    dang = np.abs(sent[:, 2] - clean[:, 2])
+    limit = hit & valid & (sent[:, 2] < 360 * 64) & ((sent[:, 3] == 0) == (sent[:, 1] == 0))
+    limit &= dang <= ANGLE_TOL_Q6
+    limit &= (sent[:, 1] != clean[:, 1]) | (sent[:, 3] != clean[:, 3]) | (dang > 0)
+    assert wrong.sum() <= limit.sum() + 0.0005 * len(got)
+    assert st.rejected > 0 and st.start_flags_cleared > 0
+    before, kb, *_ = _corrupted_stream(seed, screen=False)
+    wrong_before = np.any(before != clean[kb], 1).mean()
+    assert wrong_before > 0.03 and (before[:, 2] >= 360 * 64).any()
+    assert wrong.mean() < 0.75 * wrong_before
+    print(
+        f"\n[corrupted stream {seed}] wrong delivered {100 * wrong_before:.2f} % -> "
+        f"{100 * wrong.mean():.2f} % (limit {100 * limit.sum() / len(got):.2f} %)"
     )
 
 
@@ -129,9 +212,9 @@ def test_mixed_faults_realign_and_count(tmp_path):
         j = k + 1
     assert len(far) > 1000
     # every byte that came is accounted for, and no packet is both lost and uncounted
-    assert st["bytes_accepted"] == 5 * len(got)
+    assert st["bytes_accepted"] == 5 * (len(got) + st["rejected"])
     lost = len(log.packet_sent) - len(got)
-    assert st["dropped_packets"] >= lost - log.bytes_dropped
+    assert st["dropped_packets"] + st["rejected"] >= lost - log.bytes_dropped
 
 
 @pytest.mark.parametrize("extrapolate", [False, True])

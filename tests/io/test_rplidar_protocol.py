@@ -155,14 +155,16 @@ def test_express_capsule_encode_decode_roundtrip():
 
 # --------------------------------------------------------------------------- stream parsers
 def _clean_nodes(n: int, seed: int = 0) -> tuple[bytes, np.ndarray]:
+    """Nodes as a device sends them: 1 deg apart with jitter, quality 0 exactly at distance 0."""
     rng = np.random.default_rng(seed)
     j = np.arange(n) % 360
+    dist = np.where(rng.random(n) < 0.05, 0, rng.integers(1, 40000, n))
     vals = np.stack(
         [
             j == 0,
-            rng.integers(0, 64, n),
-            (j * 64 + rng.integers(0, 20, n)) % (360 * 64),
-            rng.integers(0, 40000, n),
+            np.where(dist > 0, rng.integers(1, 64, n), 0),
+            (j * 64 + rng.integers(0, 8, n)) % (360 * 64),
+            dist,
         ],
         -1,
     ).astype(np.int64)
@@ -187,7 +189,7 @@ def test_standard_parser_resyncs_after_drops_and_inserts():
     b = bytearray(raw)
     del b[1000 * 5 // 5 + 2]  # one byte dropped inside node 200
     b[5 * 100 : 5 * 100] = b"\x13\x57"  # two stale bytes inserted before node 100
-    p = P.StandardParser()
+    p = P.StandardParser(screen=False)
     got = _as_table(P.concat_nodes([p.feed(bytes(b)), p.flush()]))
     st_ = p.stats
     assert st_.bytes_in == st_.bytes_accepted + st_.dropped_bytes + st_.pending
@@ -221,13 +223,18 @@ def _feed_all(parser, data: bytes, cuts: list[int]) -> P.Nodes:
 @_FUZZ
 @given(data=st.binary(max_size=3000), cuts=st.lists(st.integers(0, 3000), max_size=8))
 def test_fuzz_arbitrary_bytes_never_raise_and_counts_add_up(data, cuts):
-    for parser in (P.StandardParser(), P.ExpressParser()):
+    for parser in (P.StandardParser(), P.StandardParser(screen=False), P.ExpressParser()):
         nodes = _feed_all(parser, data, [c for c in cuts if c <= len(data)])
         s = parser.stats
-        assert s.pending == 0
+        assert s.pending == 0 and s.screen_pending == 0
         assert s.bytes_in == len(data) == s.bytes_accepted + s.dropped_bytes
         assert s.bytes_accepted == s.packets * parser.packet_size
         assert np.all((nodes.angle_q6 >= 0) & (nodes.angle_q6 < 1 << 15))
+        if isinstance(parser, P.StandardParser):
+            assert s.packets == s.nodes + s.rejected == len(nodes) + s.rejected
+            if parser.screen is not None:  # nothing impossible gets through
+                assert np.all(nodes.angle_q6 < 360 * 64)
+                assert np.all((nodes.quality == 0) == (nodes.distance_q2 == 0))
 
 
 @_FUZZ
@@ -253,7 +260,9 @@ def test_fuzz_decoders_raise_only_named_errors(raw):
     where=st.lists(st.integers(0, 4), min_size=6, max_size=6),
 )
 def test_fuzz_standard_corruption_keeps_every_intact_node(picks, junk, where):
-    """Byte substitutions (alignment kept), at most one per 10 nodes: every intact node arrives."""
+    """Byte substitutions (alignment kept), at most one per 10 nodes: without the screen every
+    node that passes the byte checks arrives as sent; with it every intact node arrives and every
+    delivered node was sent."""
     raw, vals = _clean_nodes(600, seed=2)
     b = bytearray(raw)
     bad = set()
@@ -261,7 +270,7 @@ def test_fuzz_standard_corruption_keeps_every_intact_node(picks, junk, where):
         node = blk * 10 + (k % 3)
         b[node * 5 + w] ^= x
         bad.add(node)
-    p = P.StandardParser()
+    p = P.StandardParser(screen=False)
     got = _as_table(_feed_all(p, bytes(b), []))
     sent = np.frombuffer(bytes(b), np.uint8).reshape(-1, 5)
     detect = [not P.node_valid(sent[i].tobytes()) for i in range(600)]
@@ -270,6 +279,13 @@ def test_fuzz_standard_corruption_keeps_every_intact_node(picks, junk, where):
     )
     np.testing.assert_array_equal(got, want)
     assert p.stats.dropped_packets == sum(detect) and p.stats.dropped_bytes == 5 * sum(detect)
+    ps = P.StandardParser()
+    screened = {tuple(r) for r in _as_table(_feed_all(ps, bytes(b), []))}
+    intact = {tuple(vals[i]) for i in range(600) if i not in bad}
+    assert intact <= screened
+    # every delivered node was sent, or is a sent node whose contradicted start flag was cleared
+    assert screened <= {tuple(r) for r in want} | {(0, *tuple(r)[1:]) for r in want}
+    assert ps.stats.nodes + ps.stats.rejected == len(want)
 
 
 @_FUZZ
