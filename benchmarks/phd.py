@@ -1,4 +1,4 @@
-"""Benchmark: jitted GM-PHD (jaxslam) vs Stone Soup 1.9.1's GM-PHD on the Vo & Ma scenario.
+"""Benchmark: jitted GM-PHD (jaxslam) vs Stone Soup's GM-PHD on the Vo & Ma scenario.
 
 Same measurement sets, same model (F, Q, H, R, pS, pD, clutter intensity, births), same
 reduction settings (prune T = 1e-5, merge U = 4, J_max = 100) and the same state extraction
@@ -9,7 +9,10 @@ runs both with the paper's birth terms, pruning and Table II merge (ours timed; 
 its births given weight w / pS and no "birth" tag, no spread and its merge method replaced,
 untimed), and one row runs ours with the paper's model (spawn, no clipping).
 Timings: in this process (all its cores) and in a child pinned to one core; each filter is
-quoted at its faster setting.
+quoted at its faster setting. One statistic on both sides: the time of a whole 100-scan run
+divided by 100 (ms per step), median of repeats (ours 21 calls per run, Stone Soup
+``SS_REPEATS`` runs of the same scans), then the median over the simulated runs. Stone Soup's
+version is read at run time.
 Reports ms per step (ours jitted, compile apart), mean OSPA (p = 1, c = 100 m) for both, the
 extended-target comparison, and a 100-run Monte Carlo of our filter in one ``vmap``.
 
@@ -35,6 +38,13 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 PERM = [0, 2, 1, 3]  # ours [px, py, vx, vy] <-> Stone Soup [px, vx, py, vy]
+SS_REPEATS = 3  # timed repeats of each Stone Soup run
+
+
+def _stonesoup_version() -> str:
+    import stonesoup
+
+    return stonesoup.__version__
 
 
 def _table2_reducer_class():
@@ -238,7 +248,7 @@ def _configs(params):
     }
 
 
-def timing(n_runs: int, headline_only: bool = False) -> dict:
+def timing(n_runs: int, headline_only: bool = False, ss_repeats: int = SS_REPEATS) -> dict:
     """Ours (the three configurations) and Stone Soup (its rules and the paper's) on the same
     ``n_runs`` simulated runs (seeds 100, 101, ...): per run (ms/step, mean OSPA, mean |card
     err|), our compile time and the largest merge-capacity overflow. ``headline_only``: only
@@ -294,9 +304,14 @@ def timing(n_runs: int, headline_only: bool = False) -> dict:
             if name not in res:
                 continue
             est, tt = stonesoup_gmphd(Zl, params, table2_merge=paper, vo_ma_births=paper)
+            if name == "ss":  # as ours: whole-run time / scans, median of repeats
+                run_ms = [float(np.sum(tt)) / len(tt) * 1e3]
+                for _ in range(ss_repeats - 1):
+                    _, tt = stonesoup_gmphd(Zl, params)
+                    run_ms.append(float(np.sum(tt)) / len(tt) * 1e3)
             res[name].append(
                 (
-                    float(np.median(tt) * 1e3) if name == "ss" else float("nan"),  # diagnostics
+                    float(np.median(run_ms)) if name == "ss" else float("nan"),  # diagnostics
                     float(np.mean([ospa_np(T[k], est[k]) for k in range(100)])),
                     float(np.mean([abs(len(est[k]) - len(T[k])) for k in range(100)])),
                 )
@@ -323,8 +338,9 @@ def main(argv=None) -> int:
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     n_ss_runs = 1 if args.quick else 3
+    ss_repeats = SS_REPEATS
     if args.timing_only:  # (--quick: only the headline pair, to stay within 2 minutes)
-        print(json.dumps(timing(n_ss_runs, headline_only=args.quick)))
+        print(json.dumps(timing(n_ss_runs, headline_only=args.quick, ss_repeats=ss_repeats)))
         return 0
     import jax
     import jax.numpy as jnp
@@ -344,7 +360,7 @@ def main(argv=None) -> int:
     # too; each side is quoted at the faster of the two (as PERFORMANCE.md does for the
     # anchors' thread counts)
     cores = len(os.sched_getaffinity(0))
-    t_all = timing(n_ss_runs)
+    t_all = timing(n_ss_runs, ss_repeats=ss_repeats)
     t_one = None
     if cores > 1:
         cmd = [sys.executable, __file__, "--timing-only", "--one-core"]
@@ -364,6 +380,9 @@ def main(argv=None) -> int:
             )
     ours_ms = min(float(med["same"][0]), float(med1["same"][0]))
     ss_ms = min(float(med["ss"][0]), float(med1["ss"][0]))
+    cores_ours = cores if float(med["same"][0]) <= float(med1["same"][0]) else 1
+    cores_ss = cores if float(med["ss"][0]) <= float(med1["ss"][0]) else 1
+    ss_version = _stonesoup_version()
     ospa_ours, card_ours = (float(x) for x in med["same"][1:])
     ospa_ss, card_ss = (float(x) for x in med["ss"][1:])
 
@@ -414,7 +433,8 @@ def main(argv=None) -> int:
     ratio = anchor / ours
     print()
     print(
-        f"Vo & Ma scenario (100 scans, 50 clutter/scan), float64, CPU, median of {n_ss_runs} run(s)"
+        f"Vo & Ma scenario (100 scans, 50 clutter/scan), float64, CPU, median of {n_ss_runs} run(s); "
+        f"ms/step = whole-run time / 100, median of repeats on both sides (ours 21, Stone Soup {ss_repeats})"
     )
     print(
         f"{'':50s} {f'ms/step, {cores} cores':>16s} {'ms/step, 1 core':>16s} "
@@ -422,7 +442,7 @@ def main(argv=None) -> int:
     )
     rows_ = (
         ("jaxslam GM-PHD, Stone Soup's rules (jit)", "same"),
-        ("Stone Soup 1.9.1 GM-PHD (gate 5)", "ss"),
+        (f"Stone Soup {ss_version} GM-PHD (gate 5)", "ss"),
         ("jaxslam, paper's births/pruning/merge (jit)", "t2"),
         ("Stone Soup, same changes (untimed)", "ss_paper"),
         ("jaxslam GM-PHD, paper (spawn, no clip)", "paper"),
@@ -466,9 +486,13 @@ def main(argv=None) -> int:
         "metric": "ms per step, Vo & Ma GM-PHD",
         "ours": round(ours, 4),
         "anchor": round(anchor, 3),
-        "anchor_name": "stonesoup 1.9.1 GM-PHD (Mahalanobis gate 5)",
+        "anchor_name": f"stonesoup {ss_version} GM-PHD (Mahalanobis gate 5)",
         "ratio": round(ratio, 2),
         "higher_is_better": False,
+        "anchor_version": ss_version,
+        "cores_ours": cores_ours,
+        "cores_anchor": cores_ss,
+        "statistic": "whole-run time / 100 scans, median of repeats, median over runs (both sides)",
         "ospa_ours": round(ospa_ours, 3),
         "ospa_anchor": round(ospa_ss, 3),
         "ospa_diff_per_run": [float(f"{d:.3g}") for d in d_same],

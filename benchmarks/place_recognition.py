@@ -1,18 +1,25 @@
 """Place recognition benchmark: Scan Context over a whole real 2D log, ours (JAX, jitted, batched)
-against the plain NumPy version (loops over points, candidates and shifts, as the public Python
-implementations do; ``benchmarks/baselines/scancontext_numpy.py``, equal to ours, tested), plus
-AdaBoost pair-feature throughput.
+against a vectorised NumPy Scan Context (the headline anchor: descriptors of the whole log by one
+``np.bincount``, ring-key candidates by one masked distance matrix, every shift of every pair by
+real FFTs; ``benchmarks/baselines/scancontext_vectorized.py``), and, as context and correctness
+reference, the plain loop NumPy version (loops over points, candidates and shifts, as the public
+Python implementations do; ``benchmarks/baselines/scancontext_numpy.py``) on a prefix. All three
+compute the same algorithm (equality tests in ``tests/place/test_scancontext.py``; the matches are
+compared here too). Plus AdaBoost pair-feature throughput.
 
     python benchmarks/place_recognition.py [--quick]
 
-Times are medians of several runs after a warm-up call (compilation excluded, and reported apart).
-The last line is one JSON object (metric: seconds for descriptors + retrieval over the log).
+Times are medians of several runs on both sides, ours after a warm-up call (compilation excluded,
+and reported apart); every side runs in this process on all its cores (NumPy's FFTs and einsum
+on one thread, XLA's on its pool). The last line is one JSON object (metric: seconds for
+descriptors + retrieval over the whole log).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -24,6 +31,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from benchmarks.baselines import scancontext_numpy as ref  # noqa: E402
+from benchmarks.baselines import scancontext_vectorized as vec  # noqa: E402
 from jaxslam.data import data_path  # noqa: E402
 from jaxslam.io.carmen import read_carmen, scans_to_points  # noqa: E402
 from jaxslam.place import features as F  # noqa: E402
@@ -54,15 +62,19 @@ def _np_pair_features(t1, hist, pairs, slices):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--quick", action="store_true", help="a 300-scan prefix for the NumPy anchor")
+    ap.add_argument("--quick", action="store_true", help="fewer repeats of ours")
     ap.add_argument("--log", default="intel-corrected.log.gz")
+    ap.add_argument(
+        "--loop-scans", type=int, default=300, help="prefix for the loop NumPy reference"
+    )
     args = ap.parse_args(argv)
 
     log = read_carmen(data_path("lidar", "carmen2d", args.log))
     pts, mask = scans_to_points(log, max_range=40.0)
     cfg = sc.ScanContextConfig.for_2d(20.0, exclude_recent=50, num_candidates=10)
-    n_anchor = 300 if args.quick else len(log)
-    runs_ours, runs_np = (5, 1) if args.quick else (7, 3)
+    # the loop reference takes ~1.4 s per scan here: context on a prefix, one run
+    n_anchor = min(args.loop_scans, len(log))
+    runs_ours, runs_np = (5, 1) if args.quick else (7, 1)
 
     def ours(P, M):
         D = sc.descriptors(P, M, cfg)
@@ -81,7 +93,25 @@ def main(argv=None) -> int:
         t_ret, res = _median_time(lambda D=D: sc.retrieve(D, cfg), runs_ours)
         results[label] = dict(n=n, desc=t_desc, ret=t_ret, compile=compile_s, res=res)
 
-    # NumPy anchor on the prefix
+    # vectorised NumPy anchor on the whole log (headline)
+    full = results.get("full", results["prefix"])
+    tvd, tvr = [], []
+    for _ in range(3):
+        t = time.perf_counter()
+        Dv = vec.descriptors_vec(
+            pts, mask, cfg.num_rings, cfg.num_sectors, cfg.max_radius, cfg.mode, cfg.height_offset
+        )
+        tvd.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        m_vec, _, _ = vec.retrieve_vec(
+            Dv, cfg.num_candidates, cfg.exclude_recent, cfg.normalize, cfg.min_overlap
+        )
+        tvr.append(time.perf_counter() - t)
+    vec_desc, vec_ret = float(np.median(tvd)), float(np.median(tvr))
+    same_vec = bool(np.array_equal(np.asarray(full["res"].match), m_vec))
+    n_full = full["n"]
+
+    # loop NumPy reference on the prefix
     n = n_anchor
     tds, trs = [], []
     for _ in range(runs_np):
@@ -102,9 +132,22 @@ def main(argv=None) -> int:
     ours_total = r0["desc"] + r0["ret"]
     np_total = np_desc + np_ret
 
-    rows.append(("descriptors", n, r0["desc"], np_desc))
-    rows.append(("retrieval (10 cand., full shift search)", n, r0["ret"], np_ret))
-    rows.append(("total", n, ours_total, np_total))
+    rows.append(("descriptors", n_full, full["desc"], vec_desc, "vectorised NumPy"))
+    rows.append(
+        (
+            "retrieval (10 cand., full shift search)",
+            n_full,
+            full["ret"],
+            vec_ret,
+            "vectorised NumPy",
+        )
+    )
+    ours_full = full["desc"] + full["ret"]
+    vec_total = vec_desc + vec_ret
+    rows.append(("total (headline)", n_full, ours_full, vec_total, "vectorised NumPy"))
+    rows.append(("descriptors", n, r0["desc"], np_desc, "loop NumPy"))
+    rows.append(("retrieval (10 cand., full shift search)", n, r0["ret"], np_ret, "loop NumPy"))
+    rows.append(("total", n, ours_total, np_total, "loop NumPy"))
 
     # AdaBoost pair features: all pairs j < i - 50 of the log
     fcfg = F.FeatureConfig()
@@ -128,9 +171,21 @@ def main(argv=None) -> int:
         f"Scan Context on {args.log} ({len(log)} scans, 180-degree, {cfg.num_rings}x{cfg.num_sectors}, "
         f"{cfg.max_radius:g} m), device {dev.platform}, dtype {np.asarray(pts).dtype if jax.config.jax_enable_x64 else 'float32'}"
     )
-    print(f"{'stage':42s} {'scans':>6s} {'ours [s]':>10s} {'NumPy [s]':>10s} {'ratio':>8s}")
-    for name, nn, a, b in rows:
-        print(f"{name:42s} {nn:6d} {a:10.4f} {b:10.3f} {b / a:8.1f}x")
+    cores = len(os.sched_getaffinity(0))
+    print(
+        f"numpy {np.__version__}, jax {jax.__version__}, {cores} cores for both sides; medians of"
+        f" {runs_ours} (ours) / 3 (vectorised NumPy) / {runs_np} (loop NumPy) runs"
+    )
+    print(
+        f"{'stage':42s} {'scans':>6s} {'ours [s]':>10s} {'anchor [s]':>10s} {'ratio':>8s}  anchor"
+    )
+    for name, nn, a, b, who in rows:
+        print(f"{name:42s} {nn:6d} {a:10.4f} {b:10.4f} {b / a:8.1f}x  {who}")
+    print(
+        f"per-query retrieval over the full log: ours {full['ret'] / n_full * 1e3:.3f} ms,"
+        f" vectorised NumPy {vec_ret / n_full * 1e3:.3f} ms"
+    )
+    print(f"matches equal to the vectorised NumPy anchor on the {n_full}-scan log: {same_vec}")
     for label, r in results.items():
         print(
             f"ours, {'full' if r['n'] == len(log) else label} log ({r['n']} scans): descriptors {r['desc']:.4f} s, retrieval {r['ret']:.4f} s, "
@@ -146,13 +201,24 @@ def main(argv=None) -> int:
         json.dumps(
             {
                 "benchmark": "place_recognition",
-                "metric": f"scancontext_descriptors_plus_retrieval_seconds_{n}_scans",
-                "ours": ours_total,
-                "anchor": np_total,
-                "anchor_name": "plain NumPy Scan Context (loops over points/candidates/shifts), same algorithm",
-                "ratio": np_total / ours_total,
+                "metric": f"scancontext_descriptors_plus_retrieval_seconds_{n_full}_scans",
+                "ours": ours_full,
+                "anchor": vec_total,
+                "anchor_name": "vectorised NumPy Scan Context (bincount binning, FFT shift search),"
+                " same algorithm",
+                "ratio": vec_total / ours_full,
                 "higher_is_better": False,
-                "matches_equal": same,
+                "anchor_version": np.__version__,
+                "cores_ours": cores,
+                "cores_anchor": cores,
+                "matches_equal": same_vec,
+                "per_query_retrieval_ms": full["ret"] / n_full * 1e3,
+                "per_query_retrieval_ms_anchor": vec_ret / n_full * 1e3,
+                "loop_numpy_prefix_scans": n,
+                "loop_numpy_prefix_seconds": np_total,
+                "loop_numpy_prefix_ours_seconds": ours_total,
+                "loop_numpy_ratio": np_total / ours_total,
+                "loop_numpy_matches_equal": same,
                 "adaboost_pairs_per_s": pairs_per_s,
                 "adaboost_pairs_per_s_numpy": 1 / t_np_pairs,
                 "full_log_seconds": results.get("full", r0)["desc"]

@@ -1,11 +1,20 @@
-"""Pose-graph optimisation: our JAX LM (sparse direct solve) against GTSAM 4.3 LM, per shared file.
+"""Pose-graph optimisation: our JAX LM (sparse direct solve) against GTSAM LM, per shared file.
 
 For each file of ``../shared/data/posegraph`` that GTSAM solves: nodes, edges, GTSAM LM error and
-time (default LevenbergMarquardtParams, maxIterations 100, prior sigma 1e-4 on the first pose,
-as in GTSAM_REFERENCE.md), our error and time (compiled call after one warm-up call; medians of
---runs calls, 21 for files GTSAM solves in under 50 ms) and our compile time in its own column,
-ratio = GTSAM time / our time (> 1: we are faster) and the relative error difference
-(ours - GTSAM) / GTSAM (<= 0: ours is equal or lower). float64 throughout.
+time (``LevenbergMarquardtOptimizer(graph, initial, LevenbergMarquardtParams()).optimize()``, its
+documented use: default parameters, maxIterations 100, prior sigma 1e-4 on the first pose, as in
+GTSAM_REFERENCE.md; time = optimiser construction + optimize(), so GTSAM orders and analyses the
+system on every call), our error and times and our compile time in its own column, the relative
+error difference (ours - GTSAM) / GTSAM (<= 0: ours is equal or lower). float64 throughout.
+
+Two times of ours, both compiled (compilation reported apart, one warm-up call untimed):
+- cold: the sparsity-pattern and symbolic-factorisation cache is cleared before every timed call,
+  so each call orders and analyses the system as GTSAM does: what a user solving a graph once
+  pays. The headline ratio is GTSAM time / our cold time (> 1: we are faster).
+- warm: the cache kept (incremental use: the same graph structure solved again), shown as context.
+Statistic: median of --runs calls on both sides (21 for files GTSAM solves in under 50 ms, one
+for files where one GTSAM call takes over 5 s).
+Cores: both sides run in this process with every core it may use (GTSAM's TBB, CHOLMOD's BLAS).
 
 Ours runs with GTSAM's stopping tolerances (rel 1e-5, abs 1e-5; then both take the same
 iterations); ``--ours-default-tol`` times the library default (rel 1e-10) instead.
@@ -20,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import statistics
 import sys
 import time
@@ -35,6 +45,7 @@ from jaxslam.data import data_available, data_path  # noqa: E402
 from jaxslam.io.g2o import load_posegraph  # noqa: E402
 from jaxslam.posegraph import SolverConfig, solve_jit  # noqa: E402
 from jaxslam.posegraph.gtsam_backend import optimize_gtsam  # noqa: E402
+from jaxslam.posegraph.linsolve import available_backends, clear_cache  # noqa: E402
 
 QUICK = [
     "gtsam/noisyToyGraph.txt",
@@ -102,6 +113,8 @@ def run(files, runs, ours_cfg=OURS_CFG):
         g_res, dt = optimize_gtsam(graph, GTSAM_CFG)
         # sub-50-ms solves move by 2-3x between single calls here: median of 21 calls for them
         reps = runs if dt > 0.05 else max(runs, 21)
+        if dt > 5.0:  # GTSAM needs 10-50 s (up to 100 iterations): one call per side
+            reps = 1
         g_times.append(dt)
         for _ in range(reps - 1):
             g_res, dt = optimize_gtsam(graph, GTSAM_CFG)
@@ -114,13 +127,19 @@ def run(files, runs, ours_cfg=OURS_CFG):
             fn = solve_jit.lower(graph, config=ours_cfg).compile()
             c_s, shared = time.perf_counter() - t0, False
             compiled[key] = fn
-        o_times, o_res = [], None
-        fn(graph)  # warm-up call (first-call allocations), untimed
+        o_times, w_times, o_res = [], [], None
+        jax.block_until_ready(fn(graph).final_error)  # warm-up (first-call allocations), untimed
         for _ in range(reps):
+            clear_cache()  # cold: pattern, ordering and symbolic analysis redone in the call
             t0 = time.perf_counter()
             o_res = fn(graph)
             jax.block_until_ready(o_res.final_error)
             o_times.append(time.perf_counter() - t0)
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            w_res = fn(graph)
+            jax.block_until_ready(w_res.final_error)
+            w_times.append(time.perf_counter() - t0)
         gt_fail = int(g_res.iterations) == 0 and float(g_res.final_error) >= float(
             g_res.initial_error
         )
@@ -139,6 +158,7 @@ def run(files, runs, ours_cfg=OURS_CFG):
                 ours_iters=int(o_res.iterations),
                 ours_code=int(o_res.code),
                 ours_s=statistics.median(o_times),
+                ours_warm_s=statistics.median(w_times),
                 compile_s=c_s,
                 compile_shared=shared,
                 gtsam_failed=gt_fail,
@@ -147,10 +167,12 @@ def run(files, runs, ours_cfg=OURS_CFG):
         )
         r = rows[-1]
         r["ratio"] = r["gtsam_s"] / r["ours_s"]
+        r["ratio_warm"] = r["gtsam_s"] / r["ours_warm_s"]
         print(
             f"{rel:38s} {r['dim']}D {r['nodes']:6d} {r['edges']:6d} | GTSAM {e_g:12.6g} {r['gtsam_iters']:3d} it"
-            f" {r['gtsam_s']:8.3f} s | ours {e_o:12.6g} {r['ours_iters']:3d} it {r['ours_s']:8.3f} s"
-            f" compile {c_s:6.1f} s{'*' if shared else ' '} | ratio {r['ratio']:6.2f}"
+            f" {r['gtsam_s']:8.3f} s | ours {e_o:12.6g} {r['ours_iters']:3d} it cold {r['ours_s']:8.3f} s"
+            f" warm {r['ours_warm_s']:8.3f} s compile {c_s:6.1f} s{'*' if shared else ' '}"
+            f" | cold ratio {r['ratio']:6.2f} warm {r['ratio_warm']:6.2f}"
             f" | rel err diff {r['rel_err_diff']:+.2e}{'  (GTSAM fails)' if gt_fail else ''}",
             flush=True,
         )
@@ -170,9 +192,21 @@ def main(argv=None):
     a = ap.parse_args(argv)
     ours_cfg = SolverConfig() if a.ours_default_tol else OURS_CFG
     files = a.files or (QUICK if a.quick else FULL)
+    from importlib.metadata import version
+
+    # the gtsam wheel has no __version__ attribute: its installed distribution's version
+    gtsam_version = version("gtsam")
+    cores = len(os.sched_getaffinity(0))
     print(
-        f"{'file':38s} dim  nodes  edges | GTSAM LM err, iters, time | ours LM err, iters, time,"
-        " compile (* = shape compiled for an earlier file) | GTSAM time / ours | (ours-GTSAM)/GTSAM"
+        f"# GTSAM {gtsam_version} LevenbergMarquardtOptimizer, default params; ours: jaxslam LM,"
+        f" linear solver auto (CHOLMOD via cvxopt for SE(3) blocks, else QDLDL); {cores} cores for both; jax"
+        f" {jax.__version__}, float64. cold = symbolic cache cleared before every timed call"
+        " (headline), warm = cache kept (incremental use); medians of repeats on both sides"
+    )
+    print(
+        f"{'file':38s} dim  nodes  edges | GTSAM LM err, iters, time | ours LM err, iters, cold time,"
+        " warm time, compile (* = shape compiled for an earlier file) | GTSAM time / ours (cold,"
+        " warm) | (ours-GTSAM)/GTSAM"
     )
     print(
         f"# ours: rel_tol {ours_cfg.rel_tol:g}, abs_tol {ours_cfg.abs_tol:g}; GTSAM: rel_tol"
@@ -184,22 +218,40 @@ def main(argv=None):
     worst = max(ok, key=lambda r: r["rel_err_diff"])
     gm2 = [r for r in ok if r["dim"] == 2]
     gm3 = [r for r in ok if r["dim"] == 3]
+
+    def geo(rs, key="ratio"):
+        return math.exp(sum(math.log(r[key]) for r in rs) / max(len(rs), 1))
+
+    slower = [r["file"] for r in ok if r["ratio"] < 1]
     print(
-        f"geometric mean GTSAM time / ours: {gm:.3f} over {len(ok)} files"
-        f" (2D {math.exp(sum(math.log(r['ratio']) for r in gm2) / max(len(gm2), 1)):.3f},"
-        f" 3D {math.exp(sum(math.log(r['ratio']) for r in gm3) / max(len(gm3), 1)):.3f});"
-        f" worst relative error difference {worst['rel_err_diff']:+.2e} ({worst['file']})"
+        f"geometric mean GTSAM time / ours, cold (headline): {gm:.3f} over {len(ok)} files"
+        f" (2D {geo(gm2):.3f}, 3D {geo(gm3):.3f}; min {min(r['ratio'] for r in ok):.2f});"
+        f" warm: {geo(ok, 'ratio_warm'):.3f} (2D {geo(gm2, 'ratio_warm'):.3f},"
+        f" 3D {geo(gm3, 'ratio_warm'):.3f}); worst relative error difference"
+        f" {worst['rel_err_diff']:+.2e} ({worst['file']}); cold slower than GTSAM on:"
+        f" {', '.join(slower) if slower else 'none'}"
     )
     print(
         json.dumps(
             {
                 "benchmark": "pose_graph",
-                "metric": "geometric mean over files of GTSAM LM time / our LM time (compiled)",
+                "metric": "geometric mean over files of GTSAM LM time / our LM cold time"
+                " (compiled; symbolic cache cleared before each call)",
                 "ours": float(statistics.median([r["ours_s"] for r in ok])),
                 "anchor": float(statistics.median([r["gtsam_s"] for r in ok])),
-                "anchor_name": "GTSAM 4.3.0 LevenbergMarquardtOptimizer (median time over files, s)",
+                "anchor_name": "GTSAM LevenbergMarquardtOptimizer, default params"
+                " (median time over files, s)",
                 "ratio": gm,
                 "higher_is_better": True,
+                "anchor_version": gtsam_version,
+                "cores_ours": cores,
+                "cores_anchor": cores,
+                "ratio_2d": geo(gm2),
+                "ratio_3d": geo(gm3),
+                "ratio_min": min(r["ratio"] for r in ok),
+                "ratio_warm": geo(ok, "ratio_warm"),
+                "slower_files": slower,
+                "linear_solver": "auto: " + ", ".join(available_backends()),
                 "worst_rel_error_diff": worst["rel_err_diff"],
                 "worst_rel_error_file": worst["file"],
                 "files": len(ok),

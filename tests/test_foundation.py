@@ -46,7 +46,22 @@ def test_data_format_error_names_file_and_line():
 
 
 def test_lazy_subpackages():
-    assert jaxslam.geometry.wrap_angle is not None
+    # a fresh interpreter: `import jaxslam` loads no subpackage (nor jax); attribute access loads one
+    code = (
+        "import sys, jaxslam\n"
+        "before = sorted(m for m in sys.modules if m.startswith('jaxslam.'))\n"
+        "jax_before = 'jax' in sys.modules\n"
+        "g = jaxslam.geometry\n"
+        "print(before, jax_before, g is sys.modules['jaxslam.geometry'], 'jaxslam.ekf' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["[]", "False", "True", "False"], out.stdout
+    # the attribute is the real function: wrap to [-pi, pi) equals the NumPy reference
+    import numpy as np
+
+    a = np.linspace(-20.0, 20.0, 2001)
+    ref = (a + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(np.asarray(jaxslam.geometry.wrap_angle(a)), ref, atol=1e-12)
     with pytest.raises(AttributeError):
         jaxslam.does_not_exist  # noqa: B018
 

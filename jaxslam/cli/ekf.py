@@ -42,6 +42,76 @@ def run(args) -> int:
     return 0
 
 
+def _groups(keys, batch_size: int) -> list:
+    """Split ``keys`` (R, ...) into equal groups of at most ``batch_size``, the last padded with
+    copies of the last key (the caller keeps the first R results)."""
+    import jax.numpy as jnp
+
+    runs = keys.shape[0]
+    n_groups = -(-runs // batch_size)
+    g = -(-runs // n_groups)
+    pad = n_groups * g - runs
+    if pad:
+        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
+    return [keys[i * g : (i + 1) * g] for i in range(n_groups)]
+
+
+def _monte_carlo_with_progress(key, runs: int, params, sc, cfg, batch_size: int = 32):
+    """``monte_carlo(key, runs, ...)`` with a progress bar that advances as groups of runs finish.
+
+    Run i uses ``jax.random.split(key, runs)[i]`` as in :func:`monte_carlo`, so the numbers are
+    the same; the runs are split into equal groups of at most ``batch_size`` (the last padded
+    with copies of the last key, dropped), one compiled program (compiled first, shown as its
+    own step) runs them, one group per core at a time.
+
+    Returns:
+        (MonteCarloResult, compile seconds, run seconds).
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxslam.pipelines.ekf_slam import _mc_local, default_streams
+
+    groups = _groups(jax.random.split(key, runs), batch_size)
+    n_groups, g = len(groups), len(groups[0])
+    bar = progress(total=runs, desc=f"Monte Carlo: compiling ({n_groups} groups of {g} runs)")
+    t0 = time.perf_counter()
+    program = _mc_local.lower(groups[0], params, sc, cfg, g, jnp.float64).compile()
+    compile_s = time.perf_counter() - t0
+    bar.set_description(f"Monte Carlo ({runs} runs, compiled in {compile_s:.1f} s)")
+    bar.refresh()
+
+    def one(i):
+        res = jax.block_until_ready(program(groups[i], params))
+        bar.update(min(g, runs - i * g))
+        return res
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=default_streams(runs, g)) as ex:
+        outs = list(ex.map(one, range(n_groups)))
+    elapsed = time.perf_counter() - t0
+    bar.close()
+    mc = jax.tree.map(lambda *a: jnp.concatenate(a)[:runs], *outs)
+    return mc, compile_s, elapsed
+
+
+def _step_bar(desc: str):
+    """A progress bar for :func:`run_chunked`: a compile step, then the real step count."""
+    bar = progress(total=None, desc=f"{desc}: loading and compiling")
+    state = {"done": 0, "t0": time.perf_counter()}
+
+    def cb(done: int, total: int) -> None:
+        if bar.total != total:
+            bar.reset(total=total)
+            bar.set_description(f"{desc} (loaded and compiled in {time.perf_counter() - state['t0']:.1f} s)")
+        bar.update(done - state["done"])
+        state["done"] = done
+
+    return bar, cb
+
+
 def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("inf")) -> dict:
     import jax
     import numpy as np
@@ -49,7 +119,6 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
     from jaxslam.ekf.state import EkfParams, landmark_estimates
     from jaxslam.pipelines.ekf_slam import (
         default_config,
-        monte_carlo,
         nees_in_band_fraction,
         run_simulated,
     )
@@ -71,13 +140,7 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
         true_landmarks=np.asarray(sim.landmarks), est_landmarks=lm, est_landmark_covs=covs, mask=mask,
         est_pose_cov=np.asarray(st.P[:3, :3]), title=f"EKF-SLAM, cloister world, {steps} steps",
     )
-    bar = progress(total=runs, desc=f"Monte Carlo ({runs} runs, one compiled program)")
-    t0 = time.perf_counter()
-    mc = monte_carlo(jax.random.fold_in(key, 1), runs, params, sc, cfg)
-    jax.block_until_ready(mc)
-    elapsed = time.perf_counter() - t0
-    bar.update(runs)
-    bar.close()
+    mc, compile_s, elapsed = _monte_carlo_with_progress(jax.random.fold_in(key, 1), runs, params, sc, cfg)
     frac, avg, band = nees_in_band_fraction(np.asarray(mc.nees))
     plot_nees(out / "nees.png", avg, band, runs, frac)
     return {
@@ -91,6 +154,7 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
         "mean_landmark_rmse_m": float(np.mean(mc.landmark_rmse)),
         "mean_final_position_error_m": float(np.mean(np.linalg.norm(np.asarray(mc.final_pose_error)[:, :2], axis=1))),
         "monte_carlo_time_s": elapsed,
+        "monte_carlo_compile_s": compile_s,
     }
 
 
@@ -103,14 +167,8 @@ def run_utias_cli(out, *, robot: int, t_end) -> dict:
 
     jax.config.update("jax_enable_x64", True)
     folder = data_path("ekf", "utias_mrclam", "MRCLAM_Dataset1")
-    bar = progress(total=75000, desc=f"UTIAS robot {robot}")
-    last = [0]
-
-    def cb(n):
-        bar.update(n - last[0])
-        last[0] = n
-
-    r = run_utias(folder, robot, t_end=t_end, callback=cb, chunk=15000)
+    bar, cb = _step_bar(f"UTIAS robot {robot}")
+    r = run_utias(folder, robot, t_end=t_end, callback=cb, chunk=5000)
     bar.close()
     plot_trajectories(
         out / "utias_trajectories.png",
@@ -143,13 +201,7 @@ def run_victoria_cli(out, *, t_end) -> dict:
 
     jax.config.update("jax_enable_x64", True)
     folder = data_path("ekf", "victoria_park")
-    bar = progress(desc="Victoria Park steps")
-    last = [0]
-
-    def cb(n):
-        bar.update(n - last[0])
-        last[0] = n
-
+    bar, cb = _step_bar("Victoria Park")
     r = run_victoria(folder, t_end=t_end, callback=cb)
     bar.close()
     plot_trajectories(

@@ -3,11 +3,17 @@ of 3D KITTI ``.bin`` scans.
 
 Writes ``trajectory.tum`` (TUM format, z = 0 for 2D), ``trajectory.png`` and ``summary.json``. For
 CARMEN logs the log's own (corrected) poses are used only to report the error, never as input.
+
+Timestamps: CARMEN scans carry their own. KITTI scans are named by frame number (``000094.bin``);
+their times come from the sequence's ``times.txt`` (``--times``, else next to the scans or in the
+folder above, as in ``sequences/00/{times.txt,velodyne/}``). Without one, the TUM time column is
+the frame number, not seconds, and ``summary.json`` says so (``timestamps``): no times are invented.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 
 __all__ = ["register", "run"]
 
@@ -17,12 +23,52 @@ def register(subparsers) -> None:
     p.add_argument("log", help="CARMEN log (.log / .log.gz) or a folder of KITTI .bin scans")
     p.add_argument("--max-scans", type=int, default=None)
     p.add_argument("--chunk", type=int, default=100, help="scans per compiled lax.scan call")
+    p.add_argument(
+        "--times",
+        default=None,
+        help="KITTI times.txt (default: next to the .bin scans or in the folder above; without "
+        "one the trajectory's time column is the frame number, flagged in summary.json)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
 
-def _load(path, max_scans):
-    """-> (points (S, N, d), mask (S, N), timestamps (S,), reference xy or None, 2D flag)."""
+FRAME_INDEX = (
+    "frame index (no times.txt found: the TUM time column is the frame number, not seconds)"
+)
+
+
+def _kitti_times(folder, files, times_path):
+    """-> (timestamps (S,), description): the rows of times.txt for these frames, or frame numbers."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from jaxslam.errors import DataFormatError
+    from jaxslam.io.trajectory import read_kitti_times
+
+    stems = [f.stem for f in files]
+    frames = np.array([int(t) for t in stems]) if all(t.isdigit() for t in stems) else None
+    if times_path is None:
+        found = [d / "times.txt" for d in (folder, folder.parent) if (d / "times.txt").is_file()]
+        times_path = found[0] if found else None
+    if times_path is None:
+        return (np.arange(len(files)) if frames is None else frames).astype(float), FRAME_INDEX
+    times = read_kitti_times(times_path)
+    if frames is None:
+        raise DataFormatError(
+            times_path, None, f"scan names in {folder} are not frame numbers (e.g. {stems[0]!r})"
+        )
+    if frames.max() >= len(times):
+        raise DataFormatError(
+            times_path, None, f"{len(times)} times, but the scans reach frame {frames.max()}"
+        )
+    return times[frames], f"times.txt ({Path(times_path)})"
+
+
+def _load(path, max_scans, times_path=None):
+    """-> (points (S, N, d), mask (S, N), timestamps (S,), reference xy or None, 2D flag,
+    where the timestamps come from)."""
     from pathlib import Path
 
     import numpy as np
@@ -36,6 +82,7 @@ def _load(path, max_scans):
         files = sorted(path.glob("*.bin"))[:max_scans]
         if not files:
             raise DataFormatError(path, None, "folder holds no .bin scans")
+        stamps, source = _kitti_times(path, files, times_path)
         clouds = [read_kitti_bin(f).points for f in files]
         n = max(len(c) for c in clouds)
         pts = np.zeros((len(clouds), n, 3))
@@ -43,15 +90,36 @@ def _load(path, max_scans):
         for k, c in enumerate(clouds):
             pts[k, : len(c)] = c
             mask[k, : len(c)] = True
-        return pts, mask, np.arange(len(clouds), dtype=float) * 0.1, None, False
+        return pts, mask, stamps, None, False, source
     from jaxslam.io.carmen import read_carmen, scans_to_points
 
+    if times_path is not None:
+        from jaxslam.errors import ConfigError
+
+        raise ConfigError(
+            "--times applies to a folder of KITTI scans; CARMEN logs carry their times"
+        )
     log = read_carmen(path, max_scans=max_scans)
     pts, mask = scans_to_points(log, max_range=30.0)
-    return pts, mask, log.timestamps, log.poses, True
+    return pts, mask, log.timestamps, log.poses, True, "log"
+
+
+@functools.lru_cache(maxsize=4)
+def _chunk_fn(cfg):
+    """One jitted chunk per config, kept across calls (in-process runs reuse the compilation)."""
+    import jax
+
+    from jaxslam.registration import Cloud, odometry_step
+
+    return jax.jit(
+        lambda state, p, m: jax.lax.scan(
+            lambda s, x: odometry_step(s, Cloud(*x), cfg), state, (p, m)
+        )
+    )
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
     import time
 
     import jax
@@ -65,24 +133,19 @@ def run(args: argparse.Namespace) -> int:
     from jaxslam.io.trajectory import poses_from_xytheta, write_tum
     from jaxslam.plot.registration import plot_trajectory
     from jaxslam.registration import (
-        Cloud,
         carmen_odometry_config,
         lidar_odometry_config,
         odometry_init,
-        odometry_step,
     )
 
     if args.chunk < 1 or (args.max_scans is not None and args.max_scans < 1):
         raise ConfigError("--chunk and --max-scans must be >= 1")
     out = prepare_out(args.out)
-    pts, mask, stamps, ref, is2d = _load(args.log, args.max_scans)
+    pts, mask, stamps, ref, is2d, stamp_source = _load(args.log, args.max_scans, args.times)
     S = pts.shape[0]
     cfg = carmen_odometry_config() if is2d else lidar_odometry_config()
     dim = pts.shape[-1]
-
-    @jax.jit
-    def chunk(state, p, m):
-        return jax.lax.scan(lambda s, x: odometry_step(s, Cloud(*x), cfg), state, (p, m))
+    chunk = _chunk_fn(cfg)
 
     state = odometry_init(dim, jnp.float64, cfg)
     C = min(args.chunk, S)
@@ -123,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
         "median_fitness": float(np.median(np.concatenate([i["fitness"] for i in infos]))),
         "final_threshold_m": float(infos[-1]["threshold"][-1]),
         "trajectory": str(out / "trajectory.tum"),
+        "timestamps": stamp_source,
     }
     ref_xy = None
     if ref is not None:
@@ -144,4 +208,6 @@ def run(args: argparse.Namespace) -> int:
             )
     plot_trajectory(T4[:, :2, 3], out / "trajectory.png", ref_xy, title=f"ICP odometry: {S} scans")
     write_summary(out, summary)
+    if stamp_source == FRAME_INDEX:
+        print(f"jaxslam odometry: note: timestamps are the {FRAME_INDEX}", file=sys.stderr)
     return 0

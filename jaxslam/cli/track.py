@@ -18,6 +18,17 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
+def _write_estimates(path, estimates, mask) -> None:
+    """Run 0's extracted states, one row per estimate: ``step, x1..xn``."""
+    import numpy as np
+
+    E, m = np.asarray(estimates), np.asarray(mask)
+    k, j = np.nonzero(m)
+    rows = np.column_stack([k, E[k, j]])
+    head = "step," + ",".join(f"x{i + 1}" for i in range(E.shape[-1]))
+    np.savetxt(path, rows, delimiter=",", header=head, comments="", fmt="%.9g")
+
+
 def _mc(simulate, filt, truth, alive, keys, c):
     import jax
 
@@ -26,7 +37,7 @@ def _mc(simulate, filt, truth, alive, keys, c):
     def one(key):
         sc = simulate(key)
         _, info = filt(sc.Z, sc.Zmask)
-        return evaluate_run(info, truth, alive, 1.0, c), info
+        return evaluate_run(info, truth, alive, 1.0, c), info, (sc.Z, sc.Zmask)
 
     return jax.jit(jax.vmap(one))(keys)
 
@@ -89,7 +100,7 @@ def run(args) -> int:
         }
     for name, f in filters.items():
         t0 = time.perf_counter()
-        score, info = _mc(simulate, f, truth, alive, keys, c)
+        score, info, meas = _mc(simulate, f, truth, alive, keys, c)
         jax.block_until_ready(score)
         o, ce = np.asarray(score.ospa), np.abs(np.asarray(score.n_est - score.n_true))
         results[name] = dict(
@@ -99,17 +110,20 @@ def run(args) -> int:
             seconds=time.perf_counter() - t0,
             curves=(o.mean(0), np.asarray(score.n_est).mean(0)),
             info0=jax.tree.map(lambda a: a[0], info),
+            meas0=jax.tree.map(lambda a: a[0], meas),
+            ospa_per_run=o.mean(1),
             overflow=int(
                 np.asarray(info.prune_overflow).max() + np.asarray(info.partition_overflow).max()
             ),
         )
-    sc0 = simulate(keys[0])
     first = next(iter(results))
     i0 = results[first]["info0"]
+    Z0, Zmask0 = results[first]["meas0"]  # run 0's measurements, from the Monte Carlo itself
+    _write_estimates(out / "estimates_run0.csv", i0.estimates, i0.estimate_mask)
     plot_tracks(
         out / "tracks.png",
-        sc0.Z,
-        sc0.Zmask,
+        Z0,
+        Zmask0,
         truth,
         alive,
         i0.estimates,
@@ -133,10 +147,11 @@ def run(args) -> int:
         ospa_cutoff_m=c,
         seconds=time.perf_counter() - tic,
         filters={
-            k: {kk: vv for kk, vv in v.items() if kk not in ("curves", "info0")}
+            k: {kk: vv for kk, vv in v.items() if kk not in ("curves", "info0", "meas0")}
             for k, v in results.items()
         },
         pngs=["tracks.png", "ospa_cardinality.png"],
+        estimates=f"estimates_run0.csv (run 0 of {first}: step, then the state)",
     )
     write_summary(out, summary)
     return 0

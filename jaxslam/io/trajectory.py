@@ -24,6 +24,7 @@ __all__ = [
     "read_tum",
     "write_kitti",
     "read_kitti",
+    "read_kitti_times",
 ]
 
 
@@ -173,3 +174,24 @@ def read_kitti(path: str | Path) -> np.ndarray:
     if not P:
         raise DataFormatError(path, None, "no poses found")
     return np.stack(P)
+
+
+def read_kitti_times(path: str | Path) -> np.ndarray:
+    """Read a KITTI odometry ``times.txt`` (one time in seconds per frame, row k = frame k).
+
+    Raises:
+        DataFormatError: a line that is not one finite number, no line at all, or times that
+            decrease (the file names the line).
+    """
+    t, prev = [], -np.inf
+    for i, s in iter_lines(path):
+        toks = s.split()
+        if len(toks) != 1:
+            raise DataFormatError(path, i, f"KITTI times line needs 1 value, found {len(toks)}")
+        (v,) = parse_floats(toks, path, i, "time")
+        if v < prev:
+            raise DataFormatError(path, i, f"time {v!r} is before the previous line's {prev!r}")
+        t.append(prev := v)
+    if not t:
+        raise DataFormatError(path, None, "no times found")
+    return np.asarray(t, dtype=np.float64)

@@ -49,14 +49,16 @@ def run_chunked(
     truth: np.ndarray | None = None,
     *,
     chunk: int = 5000,
-    callback: Callable[[int], None] | None = None,
+    callback: Callable[[int, int], None] | None = None,
 ):
     """:func:`~jaxslam.ekf.filter.run` over consecutive chunks of ``chunk`` steps.
 
     The last chunk is padded with idle steps (zero speed, ``dt = 0``, no measurement) for the
     motion models that take a ``dt`` (they then leave the state unchanged), so one compilation
     serves the whole run; for the "odometry" model the remainder is its own compilation.
-    ``callback(n_steps_done)`` is called after each chunk (for a progress bar).
+    The chunk program is compiled ahead of the first chunk, so that a progress bar can show the
+    compilation as its own step: ``callback(steps_done, steps_total)`` is called once when it is
+    compiled (``steps_done = 0``) and after each chunk.
 
     Returns:
         (final state, StepInfo stacked over the real steps as NumPy arrays).
@@ -64,6 +66,7 @@ def run_chunked(
     T = controls.shape[0]
     infos = []
     pad_ok = config.motion in ("unicycle", "ackermann")
+    compiled = {}  # chunk length -> AOT-compiled run (one entry unless the remainder is unpadded)
     for start in range(0, T, chunk):
         stop = min(start + chunk, T)
         sl = slice(start, stop)
@@ -78,11 +81,16 @@ def run_chunked(
             m = np.concatenate([m, np.zeros((pad,) + m.shape[1:], bool)])
             if tr is not None:
                 tr = np.concatenate([tr, np.repeat(tr[-1:], pad, axis=0)])
-        state, info = run(state, jnp.asarray(c), Measurements(jnp.asarray(z), jnp.asarray(ids), jnp.asarray(m)),
-                          params, config, None if tr is None else jnp.asarray(tr))
+        args = (state, jnp.asarray(c), Measurements(jnp.asarray(z), jnp.asarray(ids), jnp.asarray(m)), params)
+        tr = None if tr is None else jnp.asarray(tr)
+        if len(c) not in compiled:
+            compiled[len(c)] = run.lower(*args, config=config, truth=tr).compile()
+            if start == 0 and callback is not None:
+                callback(0, T)
+        state, info = compiled[len(c)](*args, truth=tr)
         infos.append(jax.tree.map(lambda a, n=n: np.asarray(a)[:n], info))
         if callback is not None:
-            callback(stop)
+            callback(stop, T)
     info = jax.tree.map(lambda *a: np.concatenate(a), *infos)
     return state, info
 

@@ -378,6 +378,51 @@ def _distance_matrix(queries, database, cfg):
     return jax.lax.map(one, qs, batch_size=cfg.chunk)
 
 
+def _dft_matrices(S: int, dtype):
+    """Real DFT along the sectors as matrices: forward ``(S, F)`` cos / -sin, inverse ``(F, S)``.
+
+    For 60 sectors XLA:CPU's FFT calls cost more than the arithmetic (measured on the Intel log:
+    the FFT shift search of 910 x 10 pairs 0.47 s); the same transforms as small matmuls are one
+    GEMM each."""
+    F = S // 2 + 1
+    ang = 2.0 * np.pi * np.outer(np.arange(S), np.arange(F)) / S  # (S, F)
+    w = np.full(F, 2.0)
+    w[0] = 1.0
+    if S % 2 == 0:
+        w[-1] = 1.0
+    fwd_c, fwd_s = np.cos(ang), -np.sin(ang)
+    inv_c, inv_s = (w[:, None] * np.cos(ang).T) / S, (-w[:, None] * np.sin(ang).T) / S
+    return tuple(jnp.asarray(m, dtype) for m in (fwd_c, fwd_s, inv_c, inv_s))
+
+
+def _real_spectra(desc, mats):
+    """:func:`_spectra` with real and imaginary parts apart, by matmul with the DFT matrices."""
+    fc, fs, _, _ = mats
+    dn, nonempty = _normalize_columns(desc)
+    v = nonempty.astype(desc.dtype)
+    # (..., F, R): the ring sum of _dft_shift_distances runs along the minor axis (3x faster on
+    # XLA:CPU than reducing the middle axis of (..., R, F))
+    re = jnp.swapaxes(dn @ fc, -1, -2)
+    im = jnp.swapaxes(dn @ fs, -1, -2)
+    return (re, im, v @ fc, v @ fs, jnp.sum(v, axis=-1))
+
+
+def _dft_shift_distances(qa, cands, cfg, mats):
+    """:func:`_fft_shift_distances` on real spectra: ``A conj(B)`` summed over the rings, then the
+    inverse real DFT, for one query ``qa`` against K candidates; (K, S)."""
+    qre, qim, qvr, qvi, na = qa
+    cre, cim, cvr, cvi, nd = cands
+    _, _, ic, is_ = mats
+    # elementwise products summed over the rings (as einsums XLA:CPU ran them slower)
+    pre = jnp.sum(qre[None] * cre + qim[None] * cim, axis=-1)
+    pim = jnp.sum(qim[None] * cre - qre[None] * cim, axis=-1)
+    corr = pre @ ic + pim @ is_
+    ore = qvr[None, :] * cvr + qvi[None, :] * cvi
+    oim = qvi[None, :] * cvr - qvr[None, :] * cvi
+    overlap = jnp.round(ore @ ic + oim @ is_)
+    return 1.0 - _scores(corr, overlap, na, nd[:, None], cfg)
+
+
 # --------------------------------------------------------------------------------------------
 # retrieval
 
@@ -398,7 +443,8 @@ def _retrieve(descs, cfg):
     k = min(cfg.num_candidates, T)
     dt = descs.dtype
     keys = ring_key(descs)  # (T, R)
-    spectra = _spectra(descs)
+    mats = _dft_matrices(cfg.num_sectors, dt)
+    spectra = _real_spectra(descs, mats)
     fast_pair = jax.vmap(distance_fast, in_axes=(None, 0, None))
 
     def one(args):
@@ -411,8 +457,8 @@ def _retrieve(descs, cfg):
         cand = jnp.where(ok, cand, 0)
         if cfg.fast:
             dist, shift = fast_pair(q, descs[cand], cfg)
-        else:  # full shift search by FFT along the sectors
-            ds = _fft_shift_distances(qa, jax.tree.map(lambda x: x[cand], spectra), cfg, dt)
+        else:  # full shift search: circular cross-correlation by real DFT along the sectors
+            ds = _dft_shift_distances(qa, jax.tree.map(lambda x: x[cand], spectra), cfg, mats)
             shift = jnp.argmin(ds, axis=-1).astype(jnp.int32)
             dist = jnp.take_along_axis(ds, shift[:, None], axis=-1)[:, 0]
         dist = jnp.where(ok, dist, 1.0)

@@ -63,8 +63,9 @@ class SolverConfig:
         kernel: robust kernel of the factors flagged ``robust`` (loop closures): one of
             ``none huber cauchy gm dcs`` (:mod:`jaxslam.posegraph.robust`).
         kernel_k: kernel parameter (whitened units; for ``dcs`` it is Phi).
-        linear_solver: ``"auto"`` (dense in XLA for small graphs, else qdldl), ``"qdldl"``,
-            ``"splu"`` or ``"dense"``.
+        linear_solver: ``"auto"`` (dense in XLA for small graphs, else CHOLMOD through cvxopt
+            for SE(3) graphs and qdldl for SE(2)), ``"cvxopt"``, ``"qdldl"``, ``"splu"`` or
+            ``"dense"``.
     """
 
     method: str = "lm"

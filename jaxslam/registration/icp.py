@@ -38,6 +38,7 @@ from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
 from jaxslam.registration.neighbors import (
     BruteForce,
+    KDTree,
     NeighborIndex,
     ScanWindow,
     SearchConfig,
@@ -157,12 +158,17 @@ class ICPConfig:
         for s in (self.search, self.normal_search):
             if s is None:
                 continue
-            if not isinstance(s, (BruteForce, ScanWindow, VoxelHash)):
+            if not isinstance(s, (BruteForce, ScanWindow, VoxelHash, KDTree)):
                 raise ConfigError(f"unknown neighbour search {s!r}")
             if isinstance(s, VoxelHash):
-                if not s.cell_size > 0 or s.capacity < 1 or not (s.block == 2 or s.block % 2 == 1):
+                if (
+                    not s.cell_size > 0
+                    or s.capacity < 1
+                    or not (s.block == 2 or s.block % 2 == 1)
+                    or (s.radius is not None and not s.radius > 0)
+                ):
                     raise ConfigError(
-                        f"invalid VoxelHash {s!r} (cell_size > 0, capacity >= 1, block 2 or odd)"
+                        f"invalid VoxelHash {s!r} (cell_size > 0, capacity >= 1, block 2 or odd, radius > 0 or None)"
                     )
             if isinstance(s, ScanWindow) and (
                 not s.angle_increment > 0 or s.half_width < 0 or s.segment_beams < 0 or s.shift_stride < 1
@@ -170,6 +176,8 @@ class ICPConfig:
                 raise ConfigError(f"invalid ScanWindow {s!r}")
             if isinstance(s, BruteForce) and s.chunk < 1:
                 raise ConfigError(f"invalid BruteForce {s!r}")
+            if isinstance(s, KDTree) and (s.workers == 0 or (s.radius is not None and not s.radius > 0)):
+                raise ConfigError(f"invalid KDTree {s!r} (workers != 0, radius > 0 or None)")
 
 
 class ICPParams(NamedTuple):
@@ -228,17 +236,21 @@ def lidar_config(
     around a point. This is the default of ``jaxslam icp``; on the KITTI pair it meets 2 cm /
     0.05 deg.
 
-    ``method="gicp"`` reproduces small_gicp's GICP: exact nearest neighbours at any distance
-    (``VoxelHash(exact=True)``) for the correspondences and for the covariances of each point's
-    10 nearest points, ``gicp_epsilon`` 1e-3. One index serves both: cells 3 voxels wide, so
-    that a cell aligned with the voxel grid holds at most 27 voxel centroids and its bucket
-    never drops one (only hash collisions can fill it: 4 buckets per point keep them rare). It
-    is exact but not fast: the KNN of sparse far-field points falls back to brute force
-    (``benchmarks/icp.py``: ~100x small_gicp's GICP time on the KITTI pair).
+    ``method="gicp"`` reproduces small_gicp's GICP: exact nearest neighbours, as its KD-tree
+    gives them, for the correspondences (up to the maximum correspondence distance: farther
+    pairs are rejected anyway) and for the covariances of each point's 10 nearest points (at
+    any distance: the sparse far field of a LiDAR scan depends on it), ``gicp_epsilon`` 1e-3.
+    Both searches are SciPy KD-trees on the host (:class:`~jaxslam.registration.neighbors.KDTree`):
+    on the KITTI pair they are ~30x faster than the exact voxel-hash search
+    (``VoxelHash(exact=True)``, which stays available for accelerators and keeps the search
+    pure JAX inside the loop), and give small_gicp's result to 1e-9 m under its stopping
+    rule. ``params.max_correspondence_distance`` must not exceed the one given here (the
+    correspondence search looks no farther).
     """
     if method == "gicp":
-        grid = VoxelHash(cell_size=3 * voxel_size, capacity=27, block=3, load=4.0, exact=True)
-        searches = dict(search=grid, normal_search=grid, normal_k=10)
+        searches = dict(
+            search=KDTree(radius=max_correspondence_distance), normal_search=KDTree(), normal_k=10
+        )
     else:
         searches = dict(
             search=VoxelHash(cell_size=voxel_size, capacity=2, block=3),
@@ -533,13 +545,62 @@ def _gn_step(p, q, n, w, dim, eps):
     return _gn_solve(pairs, _sum_all(terms, (0,)), k, dim)
 
 
+def _jacobian_columns(p):
+    """Columns of the p2p Jacobian rows ``[I | -[p]x]`` (3D) or ``[I | perp(p)]`` (2D) as
+    lists of per-point arrays, with Python 0 / 1 where constant (folded when traced)."""
+    if p.shape[-1] == 2:
+        return [[1.0, 0.0], [0.0, 1.0], [-p[:, 1], p[:, 0]]]
+    x, y, z = p[:, 0], p[:, 1], p[:, 2]
+    eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    return eye + [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+
+
+def _mul(a, b):
+    if isinstance(a, float):
+        return 0.0 if a == 0.0 else (b if a == 1.0 else a * b)
+    if isinstance(b, float):
+        return _mul(b, a)
+    return a * b
+
+
+def _add(a, b):
+    if isinstance(a, float) and a == 0.0:
+        return b
+    if isinstance(b, float) and b == 0.0:
+        return a
+    return a + b
+
+
 def _gicp_step(p, q, maha, w, dim):
-    J = _jacobians(p, None)  # (N, d, k)
-    r = p - q
-    MJ = jnp.einsum("nab,nbk->nak", maha, J)
-    H = jnp.einsum("n,nak,nal->kl", w, J, MJ)
-    g = jnp.einsum("n,nak,na->k", w, MJ, r)
-    return _solve_step(H, g, J.shape[-1], dim)
+    """Gauss-Newton step of GICP from per-point products summed in one variadic reduction
+    (batched (N, 3, 3) x (N, 3, 6) einsums are slow tiny dots on the CPU)."""
+    d = p.shape[-1]
+    cols = _jacobian_columns(p)
+    k = len(cols)
+    r = [p[:, a] - q[:, a] for a in range(d)]
+    m = [[maha[:, a, b] for b in range(d)] for a in range(d)]
+    mj = []  # M J column by column
+    for c in cols:
+        col = []
+        for a in range(d):
+            acc = 0.0
+            for b in range(d):
+                acc = _add(acc, _mul(c[b], m[a][b]))
+            col.append(acc)
+        mj.append(col)
+    pairs = [(a, b) for a in range(k) for b in range(a, k)]
+    terms = []
+    for a, b in pairs:
+        acc = 0.0
+        for i in range(d):
+            acc = _add(acc, _mul(cols[a][i], mj[b][i]))
+        terms.append(w * acc)
+    for a in range(k):
+        acc = 0.0
+        for i in range(d):
+            acc = _add(acc, _mul(mj[a][i], r[i]))
+        terms.append(w * acc)
+    return _gn_solve(pairs, _sum_all(tuple(terms), (0,)), k, dim)
 
 
 def _fused_band(config: ICPConfig, dim: int) -> bool:

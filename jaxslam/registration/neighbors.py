@@ -1,6 +1,6 @@
 """Nearest-neighbour search on fixed-capacity padded point sets (2D or 3D), inside JAX.
 
-Three strategies, all returning, for each query point, the index of its nearest valid target point
+Four strategies, all returning, for each query point, the index of its nearest valid target point
 and whether one was found:
 
 - :class:`BruteForce`: exact, chunked all-pairs distances (small clouds: 2D scans of 180-1080 beams).
@@ -11,7 +11,10 @@ and whether one was found:
   A query looks at the ``block**d`` cells around it. With ``block=3`` the nearest neighbour is exact
   whenever it is closer than ``cell_size`` (and its cell did not overflow); with ``block=2`` whenever it
   is closer than ``cell_size / 2``. With ``exact=True`` the answer is exact at any distance
-  (uncertified queries are searched again with a wider block, then by brute force).
+  (uncertified queries are searched again with a wider block, then by brute force); with
+  ``radius`` as well, exact up to that distance only (what ICP's correspondences need).
+- :class:`KDTree`: SciPy's KD-tree on the host through ``jax.pure_callback``: exact, fast for
+  neighbours far apart (GICP's k nearest points of a sparse LiDAR far field).
 
 The index structures are built once per target and reused across ICP iterations. Distances used
 to *choose* neighbours are computed under ``stop_gradient``; the chosen indices are integers.
@@ -19,6 +22,7 @@ to *choose* neighbours are computed under ``stop_gradient``; the chosen indices 
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import NamedTuple
 
@@ -37,6 +41,7 @@ __all__ = [
     "BruteForce",
     "ScanWindow",
     "VoxelHash",
+    "KDTree",
     "NeighborIndex",
     "build_index",
     "nearest",
@@ -115,6 +120,15 @@ class VoxelHash:
             searched again by brute force over the whole target, as many at a time as fit in
             about 2^21 distances. The cost grows with the number of such queries. small_gicp's
             KD-tree search is exact, and its GICP result on sparse scans depends on it.
+        radius: with ``exact``: exact only up to this distance (metres; None: at any distance).
+            Every target point closer than ``radius`` to a query is seen, so the nearest point
+            (the k nearest points) within ``radius`` are exact; a query with none there gets a
+            distance beyond ``radius`` (or inf). ICP rejects pairs beyond its maximum
+            correspondence distance anyway, so with ``radius`` equal to it the correspondences
+            are those of an exact search (KISS-ICP's argument for its 27-cell voxel search).
+            Uncertified queries are searched again in growing blocks up to one of
+            ``2 ceil(radius / cell_size) + 1`` cells per axis, which holds the whole radius;
+            only queries whose buckets there overflowed fall back to brute force.
     """
 
     cell_size: float = 0.5
@@ -123,9 +137,31 @@ class VoxelHash:
     load: float = 1.0
     chunk: int = 4096
     exact: bool = False
+    radius: float | None = None
 
 
-SearchConfig = BruteForce | ScanWindow | VoxelHash
+@dataclass(frozen=True)
+class KDTree:
+    """Exact search by SciPy's ``cKDTree`` on the host, through ``jax.pure_callback``.
+
+    A KD-tree of the valid target points is built inside each :func:`nearest` /
+    :func:`k_nearest` call and queried there (the indices are integers: nothing to
+    differentiate; under ``vmap`` the calls run one after the other). It is what small_gicp does
+    with its own KD-tree, and on the CPU it is much faster than an exact voxel-hash search where
+    neighbours are far apart (the k nearest points of sparse far-field LiDAR points, GICP's
+    covariances). Not for accelerators (a host round trip per call).
+
+    Attributes:
+        workers: threads of the query (SciPy's ``workers``; -1: all cores).
+        radius: :func:`nearest` only looks this far (metres; None: any distance); a query with
+            nothing there gets an infinite distance.
+    """
+
+    workers: int = 1
+    radius: float | None = None
+
+
+SearchConfig = BruteForce | ScanWindow | VoxelHash | KDTree
 
 
 class NeighborIndex(NamedTuple):
@@ -138,12 +174,15 @@ class NeighborIndex(NamedTuple):
             (VoxelHash only, else shape (0,)).
         table_pts: (d, T*K) the points of ``table_idx``, one row per coordinate (a far sentinel
             where empty). This layout is several times faster to gather on the CPU.
+        overflow: (T,) True where a bucket was given more than K points and dropped some
+            (VoxelHash only, else shape (0,)): only those make an exact search look further.
     """
 
     points: Float[Array, "M d"]
     mask: Bool[Array, " M"]
     table_idx: Int[Array, " TK"]
     table_pts: Float[Array, "d TK"]
+    overflow: Bool[Array, " T"]
 
 
 def cell_coords(points: Float[Array, "N d"], cell_size) -> Int[Array, "N d"]:
@@ -181,6 +220,7 @@ def build_index(
             mask,
             jnp.zeros((0,), jnp.int32),
             jnp.zeros((d, 0), points.dtype),
+            jnp.zeros((0,), bool),
         )
     m = points.shape[0]
     t = _table_size(m, search.load)
@@ -196,7 +236,9 @@ def build_index(
     table_idx = jnp.full((t * k,), -1, jnp.int32).at[slot].set(order.astype(jnp.int32), mode="drop")
     safe = jnp.clip(table_idx, 0, m - 1)
     table_pts = jnp.where(table_idx >= 0, points[safe].T, jnp.asarray(_BIG, points.dtype))
-    return NeighborIndex(points, mask, table_idx, table_pts)
+    dropped = (bs < t) & (rank >= k)
+    overflow = jnp.zeros((t,), bool).at[jnp.where(dropped, bs, t)].set(True, mode="drop")
+    return NeighborIndex(points, mask, table_idx, table_pts, overflow)
 
 
 def _block_offsets(d: int, block: int) -> np.ndarray:
@@ -236,15 +278,16 @@ def _voxel_base(q, search: VoxelHash):
 
 def _certified(index: NeighborIndex, q, h, dk, search: VoxelHash):
     """Whether the block around each query holds every target point closer than ``dk`` (C,):
-    ``dk`` is within the distance to the block's boundary, and every full bucket of the block
-    (it may have dropped points) belongs to a cell farther than ``dk`` from the query."""
+    ``dk`` is within the distance to the block's boundary, and every bucket of the block that
+    dropped points belongs to a cell farther than ``dk`` from the query."""
     d = q.shape[-1]
     c = search.cell_size
+    if search.radius is not None:  # farther points need not be seen (see VoxelHash.radius)
+        dk = jnp.minimum(dk, jnp.asarray(search.radius * search.radius, dk.dtype))
     base, lo, hi = _voxel_base(q, search)
     r = jnp.min(jnp.minimum(q - lo, hi - q), -1)
     ok = dk <= r * r
-    k = search.capacity
-    full = index.table_idx[h * k + (k - 1)] >= 0  # (C, B)
+    full = index.overflow[h]  # (C, B): buckets that dropped points
     cells = (base[:, None, :] + jnp.asarray(_block_offsets(d, search.block))[None]).astype(q.dtype) * c
     gap = jnp.maximum(jnp.maximum(cells - q[:, None, :], q[:, None, :] - (cells + c)), 0.0)
     far = jnp.sum(gap * gap, -1) > dk[:, None]
@@ -277,14 +320,31 @@ def _refine_rounds(queries, todo, solve, out, per_round: int):
     return jax.lax.fori_loop(0, rounds, body, tuple(out))
 
 
+def _wider_blocks(search: VoxelHash) -> list[int]:
+    """Blocks of the exact-search cascade after ``search.block``: one ring of cells more (most
+    uncertified queries are certified there), then (with ``radius``) the block that holds the
+    whole radius from anywhere in the query's cell."""
+    first = max(search.block, 3) + 2
+    if search.radius is None:
+        return [first]
+    final = 2 * int(np.ceil(search.radius / search.cell_size - 1e-9)) + 1
+    if final <= search.block:
+        return []
+    return [first, final] if first < final else [final]
+
+
 def _exact_search(index: NeighborIndex, queries, query_mask, search: VoxelHash, voxel_solve, brute_solve, out):
     """The exact-search cascade of ``VoxelHash(exact=True)``: queries that the block did not
-    certify are searched with a block two cells wider (one more ring of cells: most of them are
-    certified there), and the rest by brute force over the whole target."""
+    certify are searched with wider blocks (:func:`_wider_blocks`), and the rest by brute
+    force over the whole target."""
     m = max(index.points.shape[0], 1)
-    wide = replace(search, block=max(search.block, 3) + 2)
-    cand = wide.block ** queries.shape[-1] * search.capacity
-    for solve, per_round in ((voxel_solve(wide), (1 << 21) // cand), (brute_solve, (1 << 21) // m)):
+    d = queries.shape[-1]
+    stages = []
+    for b in _wider_blocks(search):
+        wide = replace(search, block=b)
+        stages.append((voxel_solve(wide), (1 << 21) // (b**d * search.capacity)))
+    stages.append((brute_solve, (1 << 21) // m))
+    for solve, per_round in stages:
         todo = ~out[-1] if query_mask is None else (query_mask & ~out[-1])
         out = _refine_rounds(queries, todo, solve, out, per_round)
     return out
@@ -608,6 +668,11 @@ def nearest(
     if isinstance(search, ScanWindow) and search.band:
         qm = jnp.ones(queries.shape[:1], bool) if query_mask is None else query_mask
         return _band_nearest(index, jax.lax.stop_gradient(queries), qm, search)
+    if isinstance(search, KDTree):
+        j, ok = _kdtree_query(index, jax.lax.stop_gradient(queries), 1, search)
+        j, ok = j[:, 0], ok[:, 0]
+        d2 = jnp.sum((index.points[j] - jax.lax.stop_gradient(queries)) ** 2, -1)
+        return j, jnp.where(ok, d2, jnp.inf)
 
     def one(qc):
         if isinstance(search, VoxelHash):
@@ -665,6 +730,8 @@ def k_nearest(
     of ``query_mask`` beyond their block; the others get an approximate answer)."""
     if isinstance(search, VoxelHash) and search.exact:
         return _k_nearest_exact(index, jax.lax.stop_gradient(queries), k, search, query_mask)
+    if isinstance(search, KDTree):
+        return _kdtree_query(index, jax.lax.stop_gradient(queries), k, search)
 
     def one(qc):
         idx, d2 = knn_candidates(index, qc, search)
@@ -719,3 +786,37 @@ def _voxel_knn(index: NeighborIndex, qc, kk: int, search: VoxelHash):
     valid = jnp.isfinite(dk)
     sel = jnp.where(valid, jnp.take_along_axis(idx, pos, -1), 0)
     return sel, valid, _certified(index, qc, h, dk[:, -1], search)
+
+
+def _kdtree_host(points, mask, queries, k: int, search: KDTree):
+    from scipy.spatial import cKDTree
+
+    points = np.array(points, dtype=np.float64, order="C")
+    queries = np.array(queries, dtype=np.float64, order="C")
+    # non-finite coordinates would send the tree's recursion astray: such points and queries
+    # take no part (the latter find nothing)
+    valid = np.flatnonzero(np.asarray(mask, bool) & np.all(np.isfinite(points), -1))
+    n = queries.shape[0]
+    idx = np.zeros((n, k), np.int32)
+    ok = np.zeros((n, k), bool)
+    kk = min(k, valid.size)
+    qok = np.flatnonzero(np.all(np.isfinite(queries), -1))
+    if kk and qok.size:
+        bound = np.inf if search.radius is None or k > 1 else float(search.radius)
+        # balanced_tree=False (sliding midpoint): the median build recursed without end inside
+        # XLA's callback threads (a segfault), the sliding-midpoint build does not
+        tree = cKDTree(np.ascontiguousarray(points[valid]), balanced_tree=False)
+        d, j = tree.query(np.ascontiguousarray(queries[qok]), k=kk, distance_upper_bound=bound, workers=search.workers)
+        d, j = d.reshape(qok.size, kk), j.reshape(qok.size, kk)
+        found = np.isfinite(d)
+        idx[qok, :kk] = np.where(found, valid[np.minimum(j, valid.size - 1)], 0)
+        ok[qok, :kk] = found
+    return idx, ok
+
+
+def _kdtree_query(index: NeighborIndex, queries, k: int, search: KDTree):
+    """(N, k) indices of the k nearest valid target points (nearest first) and their validity."""
+    n = queries.shape[0]
+    shapes = (jax.ShapeDtypeStruct((n, k), jnp.int32), jax.ShapeDtypeStruct((n, k), jnp.bool_))
+    host = functools.partial(_kdtree_host, k=k, search=search)
+    return jax.pure_callback(host, shapes, index.points, index.mask, queries, vmap_method="sequential")

@@ -3,29 +3,107 @@
 from __future__ import annotations
 
 import json
+import math
 
+import jax
+import numpy as np
 import pytest
+from scipy.stats import chi2
 
+import jaxslam.cli.ekf as cli_ekf
 from jaxslam.cli.main import main
 
 
-def test_demo_writes_pictures_and_summary(tmp_path):
+class _Bar:
+    """Stands in for the tqdm bar: records what the CLI reports and when."""
+
+    log: list = []
+
+    def __init__(self, iterable=None, *, total=None, desc="", disable=None):
+        self.total, self.n = total, 0
+        _Bar.log.append(("new", total, desc))
+
+    def update(self, k):
+        self.n += k
+        _Bar.log.append(("update", k, self.total))
+
+    def reset(self, total=None):
+        self.total, self.n = total, 0
+        _Bar.log.append(("reset", total))
+
+    def set_description(self, d):
+        _Bar.log.append(("desc", d))
+
+    def refresh(self):
+        pass
+
+    def close(self):
+        _Bar.log.append(("close", self.n, self.total))
+
+
+@pytest.fixture
+def bar_log(monkeypatch):
+    _Bar.log = []
+    monkeypatch.setattr(cli_ekf, "progress", _Bar)
+    return _Bar.log
+
+
+def test_demo_writes_pictures_and_summary(tmp_path, bar_log):
+    from jaxslam.ekf.state import EkfParams
+    from jaxslam.pipelines.ekf_slam import default_config, monte_carlo
+    from jaxslam.sim.worlds import CloisterScenario
+
     assert main(["demo", "--runs", "8", "--out", str(tmp_path)]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     for png in ("ekf_map.png", "nees.png"):
         assert (tmp_path / png).stat().st_size > 10_000
     assert s["landmarks"] == 36 and s["runs"] == 8 and s["steps"] == 200
-    assert 0.0 <= s["nees_in_band_fraction"] <= 1.0
     assert s["mean_landmark_rmse_m"] < 0.3
+    # the progress bar: compiled first (its own step), then the 8 runs, all of them counted
+    assert bar_log[0] == ("new", 8, "Monte Carlo: compiling (1 groups of 8 runs)")
+    assert bar_log[1][0] == "desc" and "compiled in" in bar_log[1][1]
+    assert [e for e in bar_log if e[0] == "update"] == [("update", 8, 8)]
+    # the same Monte Carlo through the library (run i uses key i), its NEES band from scipy
+    sc = CloisterScenario(steps=200)
+    mc = monte_carlo(
+        jax.random.fold_in(jax.random.PRNGKey(0), 1), 8, EkfParams.from_std(sc.q, sc.s), sc,
+        default_config(sc),
+    )
+    avg = np.asarray(mc.nees).mean(0)
+    lo, hi = chi2.ppf([0.025, 0.975], 8 * 3) / 8
+    ok = np.isfinite(avg)
+    frac = np.mean((avg[ok] >= lo) & (avg[ok] <= hi))
+    np.testing.assert_allclose(s["nees_band"], [lo, hi], rtol=1e-12)
+    assert s["nees_in_band_fraction"] == pytest.approx(frac, abs=1e-12)
+    assert s["mean_nees"] == pytest.approx(np.nanmean(avg), rel=1e-9)
+    # measured 0.80 (mean NEES 4.1); S halved: 0.16, Q halved: 0.47 (overconfident filters)
+    assert s["nees_in_band_fraction"] >= 0.65
 
 
-def test_ekf_utias(tmp_path, data_file):
+def test_groups_pad_and_cover_every_key():
+    keys = np.arange(70)[:, None] * np.ones((1, 2))
+    groups = cli_ekf._groups(keys, 32)
+    assert [len(g) for g in groups] == [24, 24, 24]  # equal: one compiled program
+    np.testing.assert_array_equal(np.concatenate(groups)[:70], keys)
+    np.testing.assert_array_equal(np.concatenate(groups)[70:], keys[[-1, -1]])
+    assert [len(g) for g in cli_ekf._groups(keys[:8], 32)] == [8]
+    assert [len(g) for g in cli_ekf._groups(keys[:64], 32)] == [32, 32]
+
+
+def test_ekf_utias(tmp_path, data_file, bar_log):
     data_file("ekf", "utias_mrclam", "MRCLAM_Dataset1")
     assert main(["ekf", "--dataset", "utias", "--robot", "1", "--t-end", "400", "--out", str(tmp_path)]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["ate_m"] < s["odometry_ate_m"]
     assert {"ate_m", "odometry_ate_m", "steps", "landmarks"} <= set(s)
     assert (tmp_path / "utias_trajectories.png").exists()
+    # the bar's total is the real step count, set once compiled; it advances chunk by chunk
+    assert bar_log[0] == ("new", None, "UTIAS robot 1: loading and compiling")
+    assert bar_log[1] == ("reset", s["steps"])
+    ups = [e[1] for e in bar_log if e[0] == "update"]
+    assert ups[0] == 0 and len(ups) == 1 + math.ceil(s["steps"] / 5000)
+    assert all(k == 5000 for k in ups[1:-1]) and sum(ups) == s["steps"]
+    assert bar_log[-1] == ("close", s["steps"], s["steps"])
 
 
 @pytest.mark.parametrize("argv", [["ekf", "--runs", "0"], ["ekf", "--steps", "0"]])

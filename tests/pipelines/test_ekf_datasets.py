@@ -9,8 +9,13 @@ import pytest
 from jaxslam.pipelines.ekf_datasets import align_2d, ate_rmse, run_utias, run_victoria
 
 
-@pytest.mark.parametrize("robot, max_ate", [(1, 0.6), (2, 1.3)])
-def test_utias_filter_beats_dead_reckoning(data_file, robot, max_ate):
+def _rmse_against(r, truth_index):
+    return float(np.sqrt(np.mean(np.sum((r.landmark_estimates - r.landmark_truth[truth_index]) ** 2, -1))))
+
+
+# measured: ATE 0.36 / 1.03 m; assigned landmark RMSE 0.281 / 1.566 m (labelled 2.22 / 2.67 m)
+@pytest.mark.parametrize("robot, max_ate, max_assigned", [(1, 0.6, 0.4), (2, 1.3, 2.0)])
+def test_utias_filter_beats_dead_reckoning(data_file, robot, max_ate, max_assigned):
     folder = data_file("ekf", "utias_mrclam", "MRCLAM_Dataset1")
     r = run_utias(folder, robot)
     assert r.steps == 74999 and r.landmarks == 15
@@ -18,7 +23,14 @@ def test_utias_filter_beats_dead_reckoning(data_file, robot, max_ate):
     assert r.odometry_ate_m > 4 * r.ate_m, (r.ate_m, r.odometry_ate_m)
     assert r.ate_aligned_m < 0.3
     assert r.landmark_rmse_aligned_m < 0.4
-    assert r.landmark_rmse_assigned_m <= r.landmark_rmse_m
+    # the labelled figure, recomputed from the map; the optimal assignment is exactly the swap of
+    # subjects 11 and 17 (landmark indices 5 and 11) that UtiasResult documents
+    ids = r.landmark_ids
+    assert len(ids) == 15 and r.landmark_rmse_m == pytest.approx(_rmse_against(r, ids), rel=1e-12)
+    swapped = np.where(ids == 5, 11, np.where(ids == 11, 5, ids))
+    assert r.landmark_rmse_assigned_m == pytest.approx(_rmse_against(r, swapped), rel=1e-12)
+    assert r.landmark_rmse_assigned_m < max_assigned
+    assert r.landmark_rmse_m > r.landmark_rmse_assigned_m + 1.0  # the swap dominates the label
     assert np.isfinite(r.estimate).all()
     assert r.n_assoc > 0.9 * (r.n_assoc + r.n_rejected)
 

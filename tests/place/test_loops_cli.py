@@ -6,8 +6,10 @@ import csv
 import json
 
 import numpy as np
+import pytest
 
 from jaxslam.cli.main import main
+from jaxslam.io.carmen import read_carmen
 
 
 def _read(out):
@@ -32,10 +34,25 @@ def test_loops_scancontext(tmp_path, data_file):
     assert np.all(m < q - 30) and np.all((s >= 0) & (s <= 1))
     acc = np.array([r["accepted"] == "1" for r in rows])
     np.testing.assert_array_equal(acc, s < summ["threshold"])
-    for k in ("f1_max", "detection_at_zero_fa", "pairs_evaluated"):
-        assert k in summ
-    assert 0 < summ["f1_max"] <= 1 and summ["pairs_evaluated"] >= len(rows)
+    assert summ["pairs_evaluated"] >= len(rows)
     assert (out / "pr.png").stat().st_size > 1000 and (out / "loops.png").exists()
+    # the PR figures, recomputed by hand from loops.csv and the log's corrected poses
+    xy = read_carmen(data_file("lidar", "carmen2d", "aces-corrected.log.gz"), max_scans=300).poses[:, :2]
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
+    revisit = np.array([np.any(d[i, : max(i - 30, 0)] < 2.0) for i in range(300)])
+    correct = d[q, m] < 2.0
+    order = np.argsort(s, kind="stable")  # most similar first
+    hits = np.cumsum(correct[order])
+    precision, recall = hits / np.arange(1, len(q) + 1), hits / revisit.sum()
+    f1 = np.max(np.where(hits > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-300), 0))
+    assert summ["queries_with_revisit"] == revisit.sum()
+    assert summ["f1_max"] == pytest.approx(f1, abs=1e-4)
+    d0 = recall[precision == 1].max() if np.any(precision == 1) else 0.0
+    assert summ["detection_at_zero_fa"] == pytest.approx(d0, abs=1e-12)
+    assert summ["accepted_correct"] == np.sum(acc & correct)
+    # measured: F1 0.152, 7 of 87 accepted correct (21 queries with a revisit); a matcher that
+    # picks a random earlier scan is right 0.6 % of the time (0.6 of 87 expected)
+    assert summ["f1_max"] > 0.1 and summ["accepted_correct"] >= 5
 
 
 def test_loops_adaboost(tmp_path, data_file):
@@ -62,8 +79,19 @@ def test_loops_adaboost(tmp_path, data_file):
     s = np.array([float(r["score"]) for r in rows])
     assert np.all((s >= 0) & (s <= 1))
     assert summ["weak_classifiers"] == 20 and len(summ["top_features"]) == 5
-    assert 0 <= summ["detection_at_zero_fa"] <= 1 and summ["pairs_evaluated"] > 0
     assert (out / "roc.png").exists() and (out / "pr.png").exists()
+    # the pair set, by hand: every 3rd scan, pairs (i, j) with j < i - 50, a loop within 2 m
+    xy = read_carmen(data_file("lidar", "carmen2d", "intel-corrected.log.gz"), max_scans=440).poses
+    idx = np.arange(0, 440, 3)
+    i, j = np.meshgrid(idx, idx, indexing="ij")
+    keep = j < i - 50
+    near = np.linalg.norm(xy[i[keep], :2] - xy[j[keep], :2], axis=1) < 2.0
+    assert summ["pairs_evaluated"] == keep.sum() == 8515
+    assert summ["positive_pairs"] == near.sum() == 190
+    # measured: ROC AUC 0.657, pair average precision 0.0376; uninformative scores give 0.5 and
+    # the positive rate 190 / 8515 = 0.022
+    assert summ["roc_auc"] > 0.6
+    assert summ["pair_average_precision"] > 1.3 * near.sum() / keep.sum()
 
 
 def test_loops_bad_input(tmp_path, capsys):

@@ -109,7 +109,12 @@ def test_2d_cross_environment(data_file):
     s = clf.predict_proba(X)
     auc = roc_auc_score(y, s)
     assert auc > 0.6, auc  # measured 0.655 (chance: 0.5)
-    assert 0.0 <= E.detection_at_zero_fa(s, y) <= 1.0
+    d0 = E.detection_at_zero_fa(s, y)
+    # by hand: positives scoring above the best negative pair
+    assert d0 == pytest.approx(np.mean(s[y] > s[~y].max()), abs=1e-12)
+    # measured 0.0023: 1 of the 441 positives scores above all ~18,500 negative pairs; scores
+    # without information put one there with probability ~441 / 18,500 (2 %)
+    assert d0 * y.sum() >= 1, (d0, y.sum(), len(y))
 
 
 def test_bad_inputs(tmp_path):

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from benchmarks.baselines import scancontext_numpy as ref
+from benchmarks.baselines import scancontext_vectorized as vec
 from jaxslam.errors import ConfigError
 from jaxslam.io.carmen import read_carmen, scans_to_points
 from jaxslam.place import scancontext as sc
@@ -97,6 +98,30 @@ def test_retrieval_equals_numpy(intel_desc):
     np.testing.assert_allclose(np.asarray(res.distance), d_np, atol=1e-12)
     np.testing.assert_array_equal(np.asarray(res.shift), s_np)
     assert not bool(res.has_candidate[20]) and bool(res.has_candidate[21])
+
+
+def test_vectorised_numpy_equals_loop_reference(intel):
+    """The benchmark's speed anchor (vectorised NumPy) computes what the loop reference does."""
+    _, pts, mask = intel
+    sl = slice(380, 470)
+    c = CFG2
+    dv = vec.descriptors_vec(pts[sl], mask[sl], c.num_rings, c.num_sectors, c.max_radius, c.mode)
+    dl = np.stack([_np_desc(p, m, c) for p, m in zip(pts[sl], mask[sl], strict=True)])
+    np.testing.assert_allclose(dv, dl, atol=1e-12)
+    rng = np.random.default_rng(4)
+    p3 = rng.normal(scale=8.0, size=(2, 300, 3))
+    m3 = rng.uniform(size=(2, 300)) > 0.2
+    for mode in ("free", "height"):
+        cfg = sc.ScanContextConfig(mode=mode, max_radius=25.0)
+        got = vec.descriptors_vec(p3, m3, cfg.num_rings, cfg.num_sectors, 25.0, mode, 2.0)
+        for t in range(2):
+            np.testing.assert_allclose(got[t], _np_desc(p3[t], m3[t], cfg), atol=1e-12)
+    m_v, d_v, s_v = vec.retrieve_vec(dl, 3, 20, "union", c.min_overlap, chunk=32)
+    m_np, d_np, s_np = ref.retrieve_np(list(dl), 3, 20, "union", c.min_overlap)
+    np.testing.assert_array_equal(m_v, m_np)
+    np.testing.assert_allclose(d_v, d_np, atol=1e-9)
+    np.testing.assert_array_equal(s_v, s_np)
+    assert (m_v[:21] == -1).all() and (m_v[21:] >= 0).all()
 
 
 def _rotate(p, th):

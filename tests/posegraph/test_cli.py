@@ -1,4 +1,5 @@
-"""``jaxslam pgo``: outputs exist, the written graph re-reads to the reported error (GTSAM)."""
+"""``jaxslam pgo``: both backends reach the error GTSAM reaches on its own reading of the file, the
+written graph re-reads to the reported error, and the timings mean the same for both backends."""
 
 from __future__ import annotations
 
@@ -11,25 +12,51 @@ from jaxslam.cli.main import main
 gtsam = pytest.importorskip("gtsam")
 
 
+@pytest.fixture(scope="module")
+def gtsam_reference(data_file):
+    """GTSAM alone: its TORO reader, Cauchy(1) on the loop closures (|i - j| != 1), LM run to a
+    tight tolerance. -> (initial error, final error, robust graph)."""
+    fg, vals = gtsam.load2D(str(data_file("posegraph", "gtsam", "w100.graph")))
+    g = gtsam.NonlinearFactorGraph()
+    for k in range(fg.size()):
+        f = fg.at(k)
+        i, j = f.keys()
+        model = f.noiseModel()
+        if abs(int(j) - int(i)) != 1:
+            model = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Cauchy(1.0), model)
+        g.add(gtsam.BetweenFactorPose2(i, j, f.measured(), model))
+    p = gtsam.LevenbergMarquardtParams()
+    p.setRelativeErrorTol(1e-10)
+    p.setAbsoluteErrorTol(1e-12)
+    p.setMaxIterations(100)
+    out = gtsam.LevenbergMarquardtOptimizer(g, vals, p).optimize()
+    return g.error(vals), g.error(out), g
+
+
 @pytest.mark.parametrize("backend", ["jax", "gtsam"])
-def test_pgo_cli(data_file, tmp_path, backend):
+def test_pgo_cli(data_file, tmp_path, backend, gtsam_reference):
     path = data_file("posegraph", "gtsam", "w100.graph")
     out = tmp_path / backend
-    args = ["pgo", str(path), "--backend", backend, "--out", str(out)]
-    if backend == "gtsam":
-        args += ["--robust", "cauchy"]
+    args = ["pgo", str(path), "--backend", backend, "--robust", "cauchy", "--out", str(out)]
     assert main(args) == 0
     s = json.loads((out / "summary.json").read_text())
-    for k in ("initial_error", "final_error", "iterations", "time_s", "nodes", "edges", "backend"):
-        assert k in s
     assert s["backend"] == backend and s["nodes"] == 100 and s["edges"] == 300
+    assert s["result"] == "converged"
+    # measured: initial 30.2201868816 (both), final 0.56716852429 (GTSAM alone and our GTSAM
+    # backend), 0.56716852447 (JAX). GTSAM stopped early (rel_tol 0.9) ends at 0.5671844 (2.8e-5
+    # relative: fails); Huber in place of Cauchy starts at 38.5
+    e0, e1, g = gtsam_reference
+    assert s["initial_error"] == pytest.approx(e0, rel=1e-9)
+    assert s["final_error"] == pytest.approx(e1, rel=1e-6)
+    # the optimised file, read by GTSAM and scored on its own robust graph, has the reported error
+    _, vals = gtsam.readG2o(str(out / "optimized.g2o"), False)
+    assert vals.size() == 100
+    assert g.error(vals) == pytest.approx(s["final_error"], rel=1e-6)
     assert (out / "before_after.png").stat().st_size > 10_000
-    # the optimised file, read by GTSAM, has the reported error (the prior term is ~0)
-    fg, vals = gtsam.readG2o(str(out / "optimized.g2o"), False)
-    assert fg.size() == 300 and vals.size() == 100
-    if backend == "jax":
-        assert abs(fg.error(vals) - s["final_error"]) <= 1e-6 * s["final_error"]
-        assert s["final_error"] < 0.02 * s["initial_error"]
+    # one meaning of the timings for both backends (see `jaxslam pgo --help`)
+    assert s["time_s"] == s["solve_s"] > 0 and s["prepare_s"] > 0 and s["load_s"] > 0
+    assert s["total_s"] == pytest.approx(s["load_s"] + s["prepare_s"] + s["solve_s"])
+    assert s["prepare"] == ("jit compilation" if backend == "jax" else "conversion to GTSAM")
 
 
 def test_pgo_cli_errors(tmp_path):

@@ -2,7 +2,10 @@
 against finite differences, robust kernels against GTSAM's mEstimators.
 
 Compile budget: every small file is padded to one capacity (128 poses, 384 edges) per dimension,
-every medium 2D file to (4096, 6144), so the default run compiles the solver four times.
+every medium 2D file to (4096, 6144), the two large KITTI graphs to (6144, 6144) and the two large
+3D graphs GTSAM solves in a few LM iterations to (3072, 8192), so the default run compiles the
+solver six times. Only w20000 and sphere_bignoise (neither GTSAM nor ours converges in 100
+iterations; GTSAM alone takes 10-50 s there) stay in the slow suite.
 """
 
 from __future__ import annotations
@@ -53,12 +56,17 @@ MEDIUM_2D = [
     "dpgo/input_M3500_g2o.g2o",
     "dpgo/kitti_06.g2o",
 ]
+LARGE_2D_CAP = (6144, 6144)
+LARGE_3D_CAP = (3072, 8192)
+# large files in the default suite: (file, capacity shared by the files of its dimension)
+LARGE_DEFAULT = [
+    ("se-sync/kitti_00.g2o", LARGE_2D_CAP),
+    ("se-sync/kitti_02.g2o", LARGE_2D_CAP),
+    ("se-sync/sphere2500.g2o", LARGE_3D_CAP),
+    ("se-sync/parking-garage.g2o", LARGE_3D_CAP),
+]
 LARGE = [  # (file, strict): strict=False where GTSAM's LM does not converge in 100 iterations
     ("gtsam/w20000.txt", False),
-    ("se-sync/kitti_00.g2o", True),
-    ("se-sync/kitti_02.g2o", True),
-    ("se-sync/sphere2500.g2o", True),
-    ("se-sync/parking-garage.g2o", True),
     ("se-sync/sphere_bignoise_vertex3.g2o", False),
 ]
 
@@ -111,6 +119,11 @@ def test_small_files_match_gtsam(data_file, rel):
 @pytest.mark.parametrize("rel", MEDIUM_2D)
 def test_medium_2d_files_match_gtsam(data_file, rel):
     _compare_with_gtsam(data_file("posegraph", *rel.split("/")), MEDIUM)
+
+
+@pytest.mark.parametrize(("rel", "capacity"), LARGE_DEFAULT)
+def test_large_files_match_gtsam_default_suite(data_file, rel, capacity):
+    _compare_with_gtsam(data_file("posegraph", *rel.split("/")), capacity)
 
 
 @pytest.mark.slow
@@ -282,7 +295,7 @@ def test_robust_graph_error_matches_gtsam(data_file):
         np.testing.assert_allclose(ours, gtsam_error(g, None, kernel, k), rtol=1e-10)
 
 
-@pytest.mark.parametrize("backend", ["qdldl", "splu", "dense", "auto"])
+@pytest.mark.parametrize("backend", ["cvxopt", "qdldl", "splu", "dense", "auto"])
 def test_sparse_solve_matches_dense(backend):
     from jaxslam.posegraph.linsolve import assemble_csc, available_backends, sparse_solve
 
@@ -348,3 +361,51 @@ def test_sparse_pattern_cache_tells_same_shaped_patterns_apart():
     )
     for k, (_, _, dense) in enumerate(systems):
         np.testing.assert_allclose(np.asarray(xb[k]), np.linalg.solve(dense, b), rtol=1e-9)
+
+
+@pytest.mark.parametrize("b", [2, 3, 6])
+def test_blocked_pattern_matches_scalar_pattern_and_dense(b):
+    """Factors on aligned b x b pose blocks (every pose graph) take the blocked pattern builder:
+    the same matrix as the scalar builder and as a dense assembly, solved alike by every backend
+    (repeated and self-loop edges, unused poses and an empty factor type included)."""
+    from jaxslam.posegraph.linsolve import _Pattern, available_backends, sparse_solve
+
+    rng = np.random.default_rng(b)
+    nb, F_ = 30, 70
+    n = b * nb
+    ar = np.arange(b)
+    pi, pj = rng.integers(0, nb - 3, F_), rng.integers(0, nb - 3, F_)
+    pj[:3] = pi[:3]  # self loops
+    idx = [
+        np.concatenate([b * pi[:, None] + ar, b * pj[:, None] + ar], axis=1).astype(np.int32),
+        (b * rng.integers(0, nb, (4, 1)) + ar).astype(np.int32),
+        np.zeros((0, b), np.int32),
+    ]
+    blocks = []
+    for ix in idx:
+        A = rng.normal(size=(ix.shape[0], ix.shape[1], ix.shape[1]))
+        blocks.append(A @ np.swapaxes(A, 1, 2))
+    diag = np.full(n, 0.7)
+    dense = np.diag(diag)
+    for ix, bl in zip(idx, blocks, strict=True):
+        for f in range(ix.shape[0]):
+            np.add.at(dense, np.ix_(ix[f], ix[f]), bl[f])
+    pat = _Pattern([i.astype(np.int64) for i in idx], n)
+    assert pat.block == b
+    scalar = _Pattern.__new__(_Pattern)
+    scalar._init_scalar([i.astype(np.int64) for i in idx], n)
+    scalar.n = n
+    flat = np.concatenate([x.reshape(-1) for x in blocks] + [diag])
+    U = pat.matrix(flat).toarray()
+    np.testing.assert_allclose(U, scalar.matrix(flat).toarray(), atol=1e-12)
+    np.testing.assert_allclose(U + np.triu(U, 1).T, dense, atol=1e-12)
+    rhs = rng.normal(size=n)
+    for backend in available_backends():
+        x = sparse_solve(
+            [jnp.asarray(i) for i in idx],
+            [jnp.asarray(x) for x in blocks],
+            jnp.asarray(diag),
+            jnp.asarray(rhs),
+            backend=backend,
+        )
+        np.testing.assert_allclose(np.asarray(x), np.linalg.solve(dense, rhs), rtol=1e-8)

@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from jaxslam.registration import (
     BruteForce,
+    KDTree,
     ScanWindow,
     VoxelHash,
     build_index,
@@ -100,6 +101,70 @@ def test_exact_voxel_hash_equals_kdtree_at_any_distance(d, block, cap):
     j1 = nearest(build_index(jnp.asarray(tgt2[1]), jnp.asarray(tmask), s), jnp.asarray(q), s)[0]
     np.testing.assert_array_equal(np.asarray(jb[1]), np.asarray(j1))
     np.testing.assert_array_equal(np.asarray(jb[0]), np.asarray(nearest(idx, jnp.asarray(q), s)[0]))
+
+
+@pytest.mark.parametrize("d,block,cap,radius", [(3, 3, 4, 1.1), (3, 3, 1, 0.7), (2, 2, 3, 1.3)])
+def test_voxel_hash_exact_within_radius_equals_kdtree(d, block, cap, radius):
+    """VoxelHash(exact=True, radius=r): every query with a target point within r gets the
+    KD-tree's nearest point (and its neighbours within r among the 12 nearest, in order); every
+    other query a distance beyond r. Full buckets, far outliers and a query mask included."""
+    tgt = _clumpy(d, 3)
+    tmask = np.ones(len(tgt), bool)
+    tmask[::7] = False
+    rng = np.random.default_rng(4)
+    q = np.concatenate([rng.uniform(-7, 7, (500, d)), rng.uniform(-80, 80, (60, d)), tgt[:100] + 0.3])
+    qmask = np.ones(len(q), bool)
+    qmask[::5] = False
+    s = VoxelHash(cell_size=0.4, capacity=cap, block=block, exact=True, radius=radius)
+    idx = build_index(jnp.asarray(tgt), jnp.asarray(tmask), s)
+    valid = np.flatnonzero(tmask)
+    dd, jj = cKDTree(tgt[valid]).query(q, k=12)
+    j, d2 = jax.jit(lambda i, x, m: nearest(i, x, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
+    j, dist = np.asarray(j), np.sqrt(np.asarray(d2))
+    near = qmask & (dd[:, 0] <= radius)
+    assert near.sum() > 200 and (qmask & ~near).sum() > 30  # both kinds of query are exercised
+    np.testing.assert_array_equal(j[near], valid[jj[near, 0]])
+    np.testing.assert_allclose(dist[near], dd[near, 0], rtol=1e-12)
+    assert np.all(dist[qmask & ~near] > radius)
+    nb, ok = jax.jit(lambda i, x, m: k_nearest(i, x, 12, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
+    nb, ok = np.asarray(nb), np.asarray(ok)
+    got = np.where(ok, np.sqrt(np.sum((tgt[nb] - q[:, None]) ** 2, -1)), np.inf)
+    inside = qmask[:, None] & (dd <= radius)
+    assert inside.sum() > 200
+    np.testing.assert_allclose(got[inside], dd[inside], rtol=1e-12)
+    assert tmask[nb[ok & qmask[:, None]]].all()
+
+
+def test_kdtree_search_equals_sklearn_under_jit_and_vmap():
+    """KDTree (SciPy on the host through pure_callback): nearest, radius-bounded nearest and the
+    12 nearest equal scikit-learn's brute-force neighbours, padded targets never returned."""
+    from sklearn.neighbors import NearestNeighbors
+
+    tgt = _clumpy(3, 5)
+    tmask = np.ones(len(tgt), bool)
+    tmask[::7] = False
+    q = np.random.default_rng(6).uniform(-8, 8, (300, 3))
+    valid = np.flatnonzero(tmask)
+    dd, jj = NearestNeighbors(n_neighbors=12, algorithm="brute").fit(tgt[valid]).kneighbors(q)
+    s = KDTree()
+    idx = build_index(jnp.asarray(tgt), jnp.asarray(tmask), s)
+    j, d2 = jax.jit(lambda i, x: nearest(i, x, s))(idx, jnp.asarray(q))
+    np.testing.assert_array_equal(np.asarray(j), valid[jj[:, 0]])
+    np.testing.assert_allclose(np.sqrt(np.asarray(d2)), dd[:, 0], rtol=1e-12)
+    sr = KDTree(radius=1.0)
+    j, d2 = nearest(idx, jnp.asarray(q), sr)
+    near = dd[:, 0] <= 1.0
+    assert 20 < near.sum() < len(q) - 20
+    np.testing.assert_array_equal(np.asarray(j)[near], valid[jj[near, 0]])
+    assert np.all(np.isinf(np.asarray(d2)[~near]))
+    nb, ok = jax.jit(lambda i, x: k_nearest(i, x, 12, s))(idx, jnp.asarray(q))
+    assert np.asarray(ok).all()
+    np.testing.assert_array_equal(np.asarray(nb), valid[jj])
+    idx2 = jax.vmap(lambda t: build_index(t, jnp.asarray(tmask), s))(jnp.asarray(np.stack([tgt, tgt * 0.9])))
+    jb, _ = jax.vmap(lambda i: nearest(i, jnp.asarray(q), s))(idx2)
+    np.testing.assert_array_equal(np.asarray(jb[0]), valid[jj[:, 0]])
+    j1 = NearestNeighbors(n_neighbors=1, algorithm="brute").fit(tgt[valid] * 0.9).kneighbors(q)[1][:, 0]
+    np.testing.assert_array_equal(np.asarray(jb[1]), valid[j1])
 
 
 def test_knn_normals_equal_numpy_pca():

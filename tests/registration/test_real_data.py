@@ -138,6 +138,38 @@ def test_kitti_94_95_cli_gicp_equals_small_gicp(data_file, tmp_path):
     assert d_t <= 1e-3 and d_r <= 0.01
 
 
+def test_kitti_gicp_library_equals_small_gicp_float64(data_file):
+    """``lidar_config(0.25, "gicp")`` under small_gicp's stopping rule on the KITTI pair, both
+    given the same downsampled float64 points, small_gicp called as its API does for a new pair
+    (PointCloud, KdTree of the target, its own 10-neighbour covariances): the same transform
+    (exact KD-tree neighbours on both sides) to 1e-5 m / 1e-4 deg, and within 2 cm of the
+    ground truth."""
+    small_gicp = pytest.importorskip("small_gicp")
+    from jaxslam.io.pointcloud import read_kitti_bin
+    from jaxslam.registration import icp, lidar_config, prepare_target, voxel_downsample
+
+    f94, f95, gt = _kitti_pair(data_file)
+    ds = [voxel_downsample(jnp.asarray(read_kitti_bin(f).points), None, 0.25, 24576) for f in (f94, f95)]
+    (tp, tm), (sp, sm) = ((np.asarray(d.points), np.asarray(d.mask)) for d in ds)
+    assert tp.dtype == np.float64
+    T = small_gicp.PointCloud(tp[tm])
+    S = small_gicp.PointCloud(sp[sm])
+    tree = small_gicp.KdTree(T)
+    small_gicp.estimate_covariances(T, tree, num_neighbors=10)
+    small_gicp.estimate_covariances(S, num_neighbors=10)
+    Tsg = np.asarray(small_gicp.align(T, S, tree, registration_type="GICP", max_correspondence_distance=1.0).T_target_source)
+    cfg = lidar_config(0.25, "gicp", 1.0, max_iterations=20, translation_eps=1e-3, rotation_eps=float(np.radians(0.1)))
+    tg = prepare_target(Cloud(jnp.asarray(tp), jnp.asarray(tm)), cfg)
+    r = jax.jit(lambda s, m, t: icp(Cloud(s, m), t, None, cfg))(jnp.asarray(sp), jnp.asarray(sm), tg)
+    Tours = np.asarray(r.transform.as_matrix())
+    d_t, d_r = _err(Tours, Tsg)
+    et, er = _err(Tours, gt)
+    print(f"KITTI gicp library: vs small_gicp {d_t:.2e} m {d_r:.2e} deg; vs GT {et * 100:.2f} cm {er:.4f} deg")
+    assert bool(r.converged)
+    assert d_t <= 1e-5 and d_r <= 1e-4
+    assert et <= 0.02 and er <= 0.05
+
+
 @pytest.fixture(scope="module")
 def intel(data_file):
     log = read_carmen(data_file("lidar", "carmen2d", "intel-corrected.log.gz"))

@@ -1,10 +1,51 @@
-"""``jaxslam track``: the subcommand is discovered and rejects bad input with a named error."""
+"""``jaxslam track``: a small Monte Carlo run end to end; run 0's written estimates give, by an
+independent scipy OSPA, the OSPA the command reports; bad input is a named error."""
 
 from __future__ import annotations
 
+import json
+
+import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 from jaxslam.cli.main import build_parser, main
+
+
+def _ospa(X, Y, c=100.0):
+    """OSPA of order 1 with cut-off c (Schuhmacher et al. 2008), by scipy's assignment."""
+    m, n = len(X), len(Y)
+    if m == n == 0:
+        return 0.0
+    if m == 0 or n == 0:
+        return c
+    D = np.minimum(np.linalg.norm(X[:, None] - Y[None], axis=-1), c)
+    r, k = linear_sum_assignment(D)
+    return (D[r, k].sum() + c * abs(m - n)) / max(m, n)
+
+
+def test_track_vo_ma_runs_and_scores(tmp_path):
+    from jaxslam.sim.tracking import vo_ma_truth
+
+    out = tmp_path / "vo"
+    assert main(["track", "--scenario", "vo-ma", "--runs", "2", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["runs"] == 2 and s["filter"] == "GM-PHD" and s["ospa_cutoff_m"] == 100.0
+    for png in s["pngs"]:
+        assert (out / png).stat().st_size > 10_000
+    f = s["filters"]["GM-PHD"]
+    assert f["overflow"] == 0 and len(f["ospa_per_run"]) == 2
+    assert s["mean_ospa"] == pytest.approx(np.mean(f["ospa_per_run"]), rel=1e-5)
+    # run 0 from the CSV, scored by the scipy OSPA against the true positions
+    rows = np.loadtxt(out / "estimates_run0.csv", delimiter=",", skiprows=1, ndmin=2)
+    truth, alive = (np.asarray(a) for a in vo_ma_truth(100))
+    per_step = [
+        _ospa(rows[rows[:, 0] == k, 1:3], truth[k][alive[k]][:, :2]) for k in range(len(truth))
+    ]
+    assert f["ospa_per_run"][0] == pytest.approx(np.mean(per_step), rel=1e-4)
+    # measured: mean OSPA 21.05 m, cardinality error 0.365 (2 runs, seed 0); a filter that
+    # finds nothing scores the cut-off, 100 m
+    assert s["mean_ospa"] < 28.0 and s["mean_cardinality_error"] < 0.6
 
 
 def test_track_registered_and_validates(tmp_path, capsys):

@@ -29,8 +29,14 @@ def _reference(p, use_spawn):
     return NumpyGMPHD(p.F, p.Q, p.H, p.R, p.p_survival, p.p_detect, kappa, births, spawns)
 
 
-@pytest.mark.parametrize("use_spawn", [True])
+@pytest.mark.parametrize("use_spawn", [True, False])
 def test_equals_numpy_reference_step_by_step(vo_ma, use_spawn):
+    """Both prediction paths against the NumPy reference (with and without its spawn terms).
+
+    The no-spawn config clips merged weights at 1 (the reference does not); on these 30 scans no
+    merged weight reaches 1, so the comparison at rtol 1e-9 also shows the clip does not bind. The
+    compilation of the no-spawn step is shared with ``test_jax_ospa_equals_scipy_on_run``.
+    """
     p, sc, step = vo_ma["params"], vo_ma["sc"], vo_ma["step"]
     cfg = vo_ma["config_spawn"] if use_spawn else vo_ma["config"]
     ref = _reference(p, use_spawn)
