@@ -1,4 +1,4 @@
-"""CARMEN laser logs (``FLASER`` lines, plain or gzip), host side.
+"""CARMEN laser logs (``FLASER`` lines; plain ``.log``/``.clf``, ``.gz`` or ``.bz2``), host side.
 
 ``FLASER n r1 .. rn x y theta odom_x odom_y odom_theta timestamp host logger_timestamp``.
 Beam angles: a 180-degree field of view starting at -pi/2 (to the right), counter-clockwise. For
@@ -6,10 +6,14 @@ Beam angles: a 180-degree field of view starting at -pi/2 (to the right), counte
 pi/(n-1) (both ends included), as in the CARMEN and GMapping readers.
 
 In the shared *corrected* logs the FLASER pose is the corrected trajectory (ground truth for tests).
+In the *raw* Radish logs (``.clf.bz2``) both the laser pose and the odometry pose on the line are wheel
+odometry, and ``timestamps`` are the ``ipc_timestamp`` field that the benchmark relations refer to.
 """
 
 from __future__ import annotations
 
+import bz2
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,8 +57,25 @@ def beam_angles(n: int, fov: float = np.pi) -> np.ndarray:
     return -fov / 2 + step * np.arange(n)
 
 
+def _iter_log_lines(path: Path) -> Iterator[tuple[int, str]]:
+    """Like :func:`iter_lines`, also for bzip2-compressed logs (``*.bz2``)."""
+    if path.suffix != ".bz2":
+        yield from iter_lines(path)
+        return
+    if not path.is_file():
+        raise DataFormatError(path, None, "file does not exist")
+    with bz2.open(path, "rt", encoding="utf-8", errors="replace") as f:
+        try:
+            for i, raw in enumerate(f, start=1):
+                s = raw.strip()
+                if s and not s.startswith("#"):
+                    yield i, s
+        except (OSError, EOFError) as e:  # truncated or corrupt bzip2 stream
+            raise DataFormatError(path, None, f"cannot read: {e}") from e
+
+
 def read_carmen(path: str | Path, max_scans: int | None = None) -> CarmenLog:
-    """Read the ``FLASER`` records of a CARMEN log.
+    """Read the ``FLASER`` records of a CARMEN log (``.log``, ``.clf``, ``.gz``, ``.bz2``).
 
     Raises:
         DataFormatError: missing file, no FLASER line, a truncated/non-numeric/non-finite record,
@@ -63,7 +84,7 @@ def read_carmen(path: str | Path, max_scans: int | None = None) -> CarmenLog:
     path = Path(path)
     ranges, poses, odom, stamps = [], [], [], []
     n_ref = None
-    for i, s in iter_lines(path):
+    for i, s in _iter_log_lines(path):
         if not s.startswith("FLASER"):
             continue
         toks = s.split()
@@ -83,8 +104,13 @@ def read_carmen(path: str | Path, max_scans: int | None = None) -> CarmenLog:
             n_ref = n
         elif n != n_ref:
             raise DataFormatError(path, i, f"beam count {n} differs from the first scan's {n_ref}")
-        vals = parse_floats(toks[2 : 2 + n + 7], path, i, what="field")
-        r = np.asarray(vals[:n])
+        try:  # fast path; the validating parser names the bad field
+            vals = np.asarray(toks[2 : 2 + n + 7], dtype=np.float64)
+            if not np.all(np.isfinite(vals)):
+                raise ValueError
+        except ValueError:
+            vals = np.asarray(parse_floats(toks[2 : 2 + n + 7], path, i, what="field"))
+        r = vals[:n]
         if np.any(r < 0):
             raise DataFormatError(path, i, "negative range")
         ranges.append(r)

@@ -14,6 +14,11 @@ Example::
     res.transform.as_matrix()                      # T_target_source (4x4)
 """
 
+from jaxslam.registration.correlative import (
+    CorrelativeConfig,
+    CorrelativeParams,
+    correlative_match,
+)
 from jaxslam.registration.icp import (
     Cloud,
     ICPConfig,
@@ -31,6 +36,7 @@ from jaxslam.registration.icp import (
 )
 from jaxslam.registration.neighbors import (
     BruteForce,
+    KDTree,
     NeighborIndex,
     ScanWindow,
     VoxelHash,
@@ -68,6 +74,10 @@ __all__ = [
     "BruteForce",
     "ScanWindow",
     "VoxelHash",
+    "KDTree",
+    "CorrelativeConfig",
+    "CorrelativeParams",
+    "correlative_match",
     "NeighborIndex",
     "build_index",
     "nearest",

@@ -1,0 +1,136 @@
+"""Front end of the 2D laser SLAM pipeline: correlative scan-to-local-map matching under lax.scan.
+
+The local map is the scans of the last ``keyframes`` keyframes (world frame, a ring buffer of
+points); its likelihood grid is rebuilt only when a keyframe is added (``lax.cond``), centred on it.
+The prior of each match is the wheel-odometry increment when the log has it, else the last motion
+(constant velocity).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxslam.registration.correlative import (
+    CorrelativeConfig,
+    CorrelativeParams,
+    LikelihoodGrid,
+    correlative_match,
+    likelihood_grid,
+)
+
+__all__ = ["FrontEndConfig", "FrontEndState", "FrontEndInputs", "FrontEndInfo", "init", "step", "run"]
+
+
+@dataclass(frozen=True)
+class FrontEndConfig:
+    """Static front-end configuration.
+
+    Attributes:
+        matcher: correlative matcher (window, grid, refinement).
+        beams: beams per scan (static shape of the ring buffer).
+        keyframes: keyframes kept in the local map.
+        key_distance, key_angle: motion since the last keyframe that makes a new one (m, rad).
+        use_odometry: wheel odometry as the prior (else constant velocity).
+    """
+
+    matcher: CorrelativeConfig = field(default_factory=CorrelativeConfig)
+    beams: int = 180
+    keyframes: int = 16
+    key_distance: float = 0.2
+    key_angle: float = 0.15
+    use_odometry: bool = True
+
+
+def _compose(a, b):
+    c, s = jnp.cos(a[2]), jnp.sin(a[2])
+    return jnp.stack([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], _wrap(a[2] + b[2])])
+
+
+def _between(a, b):
+    c, s = jnp.cos(a[2]), jnp.sin(a[2])
+    dx, dy = b[0] - a[0], b[1] - a[1]
+    return jnp.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[2] - a[2])])
+
+
+def _wrap(t):
+    return jnp.arctan2(jnp.sin(t), jnp.cos(t))
+
+
+def _place(pose, pts):
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    return jnp.stack([c * pts[:, 0] - s * pts[:, 1] + pose[0], s * pts[:, 0] + c * pts[:, 1] + pose[1]], -1)
+
+
+class FrontEndState(NamedTuple):
+    """Carried state: laser pose (odometry frame), last motion and odometry, local map, its grid."""
+
+    pose: jax.Array
+    velocity: jax.Array
+    last_odometry: jax.Array
+    key_pose: jax.Array
+    map_points: jax.Array
+    map_mask: jax.Array
+    slot: jax.Array
+    grid: LikelihoodGrid
+
+
+class FrontEndInputs(NamedTuple):
+    """One scan: points (N, 2) in the laser frame, mask (N,), wheel odometry pose (3,)."""
+
+    points: jax.Array
+    mask: jax.Array
+    odometry: jax.Array
+
+
+class FrontEndInfo(NamedTuple):
+    """Per-scan diagnostics: pose, match score, whether the scan became a keyframe."""
+
+    pose: jax.Array
+    score: jax.Array
+    keyframe: jax.Array
+
+
+def init(config: FrontEndConfig, params: CorrelativeParams, first: FrontEndInputs) -> FrontEndState:
+    """State after the first scan, which is the first keyframe at the origin."""
+    dtype = first.points.dtype
+    K, N = config.keyframes, config.beams
+    zero = jnp.zeros(3, dtype)
+    pts = jnp.zeros((K * N, 2), dtype).at[:N].set(first.points)
+    msk = jnp.zeros((K * N,), bool).at[:N].set(first.mask)
+    grid = likelihood_grid(pts, msk, zero[:2], params, config.matcher)
+    return FrontEndState(zero, zero, first.odometry, zero, pts, msk, jnp.asarray(1, jnp.int32), grid)
+
+
+def step(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig):
+    """Match one scan against the local map; add it as a keyframe when it moved enough."""
+    N = config.beams
+    motion = _between(state.last_odometry, inputs.odometry) if config.use_odometry else state.velocity
+    prior = _compose(state.pose, motion)
+    m = correlative_match(state.grid, inputs.points, inputs.mask, prior, params, config.matcher)
+    pose = m.pose
+    since = _between(state.key_pose, pose)
+    key = (jnp.hypot(since[0], since[1]) > config.key_distance) | (jnp.abs(since[2]) > config.key_angle)
+
+    def add(s):
+        start = s.slot * N
+        zero = jnp.zeros((), s.slot.dtype)
+        pts = jax.lax.dynamic_update_slice(s.map_points, _place(pose, inputs.points), (start, zero))
+        msk = jax.lax.dynamic_update_slice(s.map_mask, inputs.mask, (start,))
+        grid = likelihood_grid(pts, msk, pose[:2], params, config.matcher)
+        return pts, msk, (s.slot + 1) % config.keyframes, grid, pose
+
+    def keep(s):
+        return s.map_points, s.map_mask, s.slot, s.grid, s.key_pose
+
+    pts, msk, slot, grid, key_pose = jax.lax.cond(key, add, keep, state)
+    new = FrontEndState(pose, _between(state.pose, pose), inputs.odometry, key_pose, pts, msk, slot, grid)
+    return new, FrontEndInfo(pose, m.score, key)
+
+
+def run(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig):
+    """``lax.scan`` of :func:`step` over stacked inputs (a chunk of scans)."""
+    return jax.lax.scan(lambda s, x: step(s, x, params, config), state, inputs)
