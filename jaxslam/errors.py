@@ -12,6 +12,7 @@ __all__ = [
     "JaxSlamError",
     "DataFormatError",
     "DataNotFoundError",
+    "CheckpointError",
     "ConfigError",
     "ConvergenceError",
     "RPLidarError",
@@ -45,6 +46,13 @@ class DataFormatError(JaxSlamError, ValueError):
 
 class DataNotFoundError(JaxSlamError, FileNotFoundError):
     """A data file that a loader, test or benchmark needs is absent."""
+
+
+class CheckpointError(DataFormatError):
+    """A model checkpoint is truncated, of another schema version, or inconsistent with itself."""
+
+    def __init__(self, path: str | Path | None, reason: str):
+        super().__init__(path, None, reason)
 
 
 class ConfigError(JaxSlamError, ValueError):
