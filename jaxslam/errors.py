@@ -18,6 +18,7 @@ __all__ = [
     "RPLidarError",
     "RPLidarTimeout",
     "RPLidarProtocolError",
+    "PlanningError",
 ]
 
 
@@ -73,3 +74,20 @@ class RPLidarTimeout(RPLidarError, TimeoutError):
 
 class RPLidarProtocolError(RPLidarError):
     """The device sent bytes that do not follow the protocol."""
+
+
+class PlanningError(JaxSlamError, ValueError):
+    """A path query failed; ``reason`` says which way (see ``PlanningError.REASONS``).
+
+    Attributes:
+        reason: ``start_outside``, ``goal_outside``, ``start_blocked``, ``goal_blocked`` or
+            ``unreachable``.
+        detail: the cell, point or map that failed, in words.
+    """
+
+    REASONS = ("start_outside", "goal_outside", "start_blocked", "goal_blocked", "unreachable")
+
+    def __init__(self, reason: str, detail: str = ""):
+        self.reason = reason
+        self.detail = detail
+        super().__init__(f"{reason}: {detail}" if detail else reason)

@@ -41,3 +41,32 @@ def _get_data(*parts: str) -> Path:
 def data_file():
     """``data_file("ekf", "utias_mrclam", "MRCLAM_Dataset1")`` -> Path (skip/fail when absent)."""
     return _get_data
+
+
+@pytest.fixture
+def ctrl_c_at_update(monkeypatch):
+    """Make the CLI's progress bar deliver a real SIGINT to this process at its ``n``-th update,
+    as a user's Ctrl-C in the middle of a run would: ``ctrl_c_at_update(n)``."""
+    import signal
+
+    import jaxslam.cli._common as common
+
+    def install(n: int):
+        calls = {"updates": 0}
+
+        class Bar:
+            def __init__(self, *a, **k):
+                pass
+
+            def update(self, k=1):
+                calls["updates"] += 1
+                if calls["updates"] == n:
+                    signal.raise_signal(signal.SIGINT)
+
+            def __getattr__(self, name):  # set_description, set_postfix, close, ...
+                return lambda *a, **k: None
+
+        monkeypatch.setattr(common, "progress", Bar)
+        return calls
+
+    return install

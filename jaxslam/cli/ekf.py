@@ -42,59 +42,29 @@ def run(args) -> int:
     return 0
 
 
-def _groups(keys, batch_size: int) -> list:
-    """Split ``keys`` (R, ...) into equal groups of at most ``batch_size``, the last padded with
-    copies of the last key (the caller keeps the first R results)."""
-    import jax.numpy as jnp
-
-    runs = keys.shape[0]
-    n_groups = -(-runs // batch_size)
-    g = -(-runs // n_groups)
-    pad = n_groups * g - runs
-    if pad:
-        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
-    return [keys[i * g : (i + 1) * g] for i in range(n_groups)]
-
-
 def _monte_carlo_with_progress(key, runs: int, params, sc, cfg, batch_size: int = 32):
-    """``monte_carlo(key, runs, ...)`` with a progress bar that advances as groups of runs finish.
+    """:func:`monte_carlo` with a progress bar: compilation as its own step, then the runs as
+    groups finish. Returns (MonteCarloResult, compile seconds, run seconds)."""
+    from jaxslam.pipelines.ekf_slam import monte_carlo, monte_carlo_groups
 
-    Run i uses ``jax.random.split(key, runs)[i]`` as in :func:`monte_carlo`, so the numbers are
-    the same; the runs are split into equal groups of at most ``batch_size`` (the last padded
-    with copies of the last key, dropped), one compiled program (compiled first, shown as its
-    own step) runs them, one group per core at a time.
-
-    Returns:
-        (MonteCarloResult, compile seconds, run seconds).
-    """
-    from concurrent.futures import ThreadPoolExecutor
-
-    import jax
-    import jax.numpy as jnp
-
-    from jaxslam.pipelines.ekf_slam import _mc_local, default_streams
-
-    groups = _groups(jax.random.split(key, runs), batch_size)
-    n_groups, g = len(groups), len(groups[0])
+    n_groups, g = monte_carlo_groups(runs, batch_size)
     bar = progress(total=runs, desc=f"Monte Carlo: compiling ({n_groups} groups of {g} runs)")
-    t0 = time.perf_counter()
-    program = _mc_local.lower(groups[0], params, sc, cfg, g, jnp.float64).compile()
-    compile_s = time.perf_counter() - t0
-    bar.set_description(f"Monte Carlo ({runs} runs, compiled in {compile_s:.1f} s)")
-    bar.refresh()
+    clock = {"t0": time.perf_counter(), "done": 0}
 
-    def one(i):
-        res = jax.block_until_ready(program(groups[i], params))
-        bar.update(min(g, runs - i * g))
-        return res
+    def report(done: int, total: int) -> None:
+        if done == 0:
+            clock["compile_s"] = time.perf_counter() - clock["t0"]
+            clock["t1"] = time.perf_counter()
+            bar.set_description(f"Monte Carlo ({runs} runs, compiled in {clock['compile_s']:.1f} s)")
+            bar.refresh()
+            return
+        bar.update(done - clock["done"])
+        clock["done"] = done
 
-    t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=default_streams(runs, g)) as ex:
-        outs = list(ex.map(one, range(n_groups)))
-    elapsed = time.perf_counter() - t0
+    mc = monte_carlo(key, runs, params, sc, cfg, batch_size=batch_size, callback=report)
+    elapsed = time.perf_counter() - clock["t1"]
     bar.close()
-    mc = jax.tree.map(lambda *a: jnp.concatenate(a)[:runs], *outs)
-    return mc, compile_s, elapsed
+    return mc, clock["compile_s"], elapsed
 
 
 def _step_bar(desc: str):

@@ -27,6 +27,29 @@ def register(subparsers) -> None:
     e.add_argument(
         "--out", default=None, help="folder for summary.json and a PNG of the world on exit"
     )
+    e.add_argument(
+        "--world", default=None, help="map_server WORLD.yaml: serve a moving robot's scans in it"
+    )
+    e.add_argument(
+        "--start",
+        type=float,
+        nargs=3,
+        metavar=("X", "Y", "THETA"),
+        default=None,
+        help="robot start pose (m, m, rad); default a free cell chosen from --seed",
+    )
+    e.add_argument(
+        "--route",
+        default=None,
+        help="FILE.csv with columns x,y: waypoints driven in order, in straight lines",
+    )
+    e.add_argument("--people", type=int, default=0, help="walking people in the world")
+    e.add_argument(
+        "--speed", type=float, default=1.0, help="k: serve k times faster than the device rate"
+    )
+    e.add_argument(
+        "--truth", default=None, help="FILE.csv: scan,t,x,y,theta of every served revolution"
+    )
     e.set_defaults(func=run_emulate)
 
     r = sub.add_parser("record", help="record scans from a device into an .npz")
@@ -80,11 +103,26 @@ def run_emulate(args: argparse.Namespace) -> int:
 
     if not 0.0 <= args.faults <= 1.0:
         raise ConfigError(f"--faults must be in [0, 1], got {args.faults}")
+    if not args.speed > 0:
+        raise ConfigError(f"--speed must be > 0, got {args.speed}")
+    if args.people < 0:
+        raise ConfigError(f"--people must be >= 0, got {args.people}")
+    needs_world = [
+        f"--{k}" for k in ("start", "route", "truth") if getattr(args, k) is not None
+    ] + (["--people"] if args.people else [])
+    if args.world is None and needs_world:
+        raise ConfigError(f"{', '.join(needs_world)} need --world (a map_server YAML)")
+    scene = None
+    if args.world is not None:
+        scene = _emulator_scene(args)
     emu = RPLidarEmulator(
         seed=args.seed,
         faults=Faults.from_rate(args.faults),
         realtime=not args.no_delay,
         max_packets=args.max_packets,
+        scene=scene,
+        speed=args.speed,
+        truth_path=args.truth,
     )
     done = threading.Event()
 
@@ -107,10 +145,37 @@ def run_emulate(args: argparse.Namespace) -> int:
 
         out = prepare_out(args.out)
         log = emu.log
-        png = plot_world(emu.world.segments, emu.world.pose, None, out / "world.png")
+        extra = {}
+        if scene is None:
+            png = plot_world(emu.world.segments, emu.world.pose, None, out / "world.png")
+        else:
+            import numpy as np
+
+            from jaxslam.plot.sim import plot_grid_world
+
+            traj = np.array([r[2:4] for r in log.truth]) if log.truth else None
+            tracks = np.stack(log.truth_people) if log.truth_people else None
+            ppl = scene.people_np
+            if tracks is not None:
+                ppl = ppl._replace(position=tracks[-1])  # where they are at the last scan
+            png = plot_grid_world(
+                scene.map, out / "world.png", people=ppl, tracks=tracks,
+                route=scene.route, trajectory=traj, start=scene.start,
+                title=f"emulated world {args.world}",
+            )  # fmt: skip
+            extra = {
+                "world": args.world,
+                "route": args.route,
+                "truth": args.truth,
+                "speed": args.speed,
+                "scans_served": len(log.truth),
+                "route_done": scene.route_done,
+                **scene.summary(),
+            }
         write_summary(
             out,
             {
+                **extra,
                 "port": port,
                 "seed": args.seed,
                 "faults": args.faults,
@@ -126,6 +191,28 @@ def run_emulate(args: argparse.Namespace) -> int:
         )
     print("emulator stopped", file=sys.stderr)
     return 0 if emu.error is None else 1
+
+
+def _emulator_scene(args: argparse.Namespace):
+    """The moving robot of ``lidar emulate --world``: files are read and the route checked
+    before JAX is imported (the scene compiles its kernels before the port is printed)."""
+    from jaxslam.errors import ConfigError
+    from jaxslam.io.mapserver import read_map
+    from jaxslam.sim.gridworld import read_route, segment_is_free
+
+    world = read_map(args.world)
+    route = read_route(args.route) if args.route is not None else None
+    if args.start is not None:
+        ok, _ = segment_is_free(world, args.start[:2], args.start[:2])
+        if not ok:
+            raise ConfigError(f"--start {args.start[0]} {args.start[1]} is not on a free cell")
+    if route is not None and args.start is not None:
+        from jaxslam.sim.laser import check_route
+
+        check_route(world, args.start, route)
+    from jaxslam.sim.laser import LiveWorld
+
+    return LiveWorld(world, start=args.start, route=route, people=args.people, seed=args.seed)
 
 
 _RECORD_STATS = (
@@ -153,7 +240,7 @@ def run_record(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from jaxslam.cli._common import prepare_out, progress, write_summary
+    from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
     from jaxslam.errors import ConfigError
     from jaxslam.io.rplidar import RPLidar, record_scans, scans_to_arrays
     from jaxslam.plot.lidar import plot_scans
@@ -177,29 +264,34 @@ def run_record(args: argparse.Namespace) -> int:
             express_extrapolate=args.extrapolate,
         )
 
-    rec = record_scans(
-        make_driver,
-        args.scans,
-        express=args.express,
-        timeout=args.timeout,
-        reconnect=args.reconnect,
-        on_scan=lambda _: bar.update(1),
-    )
+    with StopOnInterrupt() as stop:
+        rec = record_scans(
+            make_driver,
+            args.scans,
+            express=args.express,
+            timeout=args.timeout,
+            reconnect=args.reconnect,
+            on_scan=lambda _: bar.update(1),
+            should_stop=stop,
+        )
     bar.close()
     if rec.error is not None and not rec.scans:
         raise rec.error  # nothing recorded: the error alone (e.g. the port cannot be opened)
     scans, st = rec.scans, rec.stats
     arr = scans_to_arrays(scans)
-    np.savez_compressed(
-        path,
-        **arr,
-        dropped_packets=st.get("dropped_packets", 0),
-        dropped_bytes=st.get("dropped_bytes", 0),
-        overflow_nodes=st.get("overflow_nodes", 0),
-        rejected_nodes=st.get("rejected", 0),
-        lost=np.array([s.lost for s in scans], np.int64),
-        express=args.express,
-    )
+    from jaxslam.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        np.savez_compressed(
+            tmp,
+            **arr,
+            dropped_packets=st.get("dropped_packets", 0),
+            dropped_bytes=st.get("dropped_bytes", 0),
+            overflow_nodes=st.get("overflow_nodes", 0),
+            rejected_nodes=st.get("rejected", 0),
+            lost=np.array([s.lost for s in scans], np.int64),
+            express=args.express,
+        )
     png = plot_scans(
         arr, out / (path.stem + ".png"), title=f"{path.name}: {len(scans)} revolutions"
     )
@@ -211,7 +303,8 @@ def run_record(args: argparse.Namespace) -> int:
             "png": str(png),
             "scans": len(scans),
             "scans_requested": args.scans,
-            "complete": rec.error is None,
+            "complete": rec.error is None and not rec.interrupted,
+            "interrupted": rec.interrupted,
             "error": None if rec.error is None else f"{type(rec.error).__name__}: {rec.error}",
             "reconnects": rec.reconnects,
             "points": int(arr["count"].sum()),

@@ -190,7 +190,9 @@ def run(args) -> int:
     err = np.linalg.norm(poses[res.query, :2] - poses[res.match, :2], axis=1)
     correct = err < args.gt_dist
     P.save(P.plot_loops(poses, res.query, res.match, res.accepted, correct), out / "loops.png")
-    with open(out / "loops.csv", "w") as fh:
+    from jaxslam.io.atomic import atomic_path
+
+    with atomic_path(out / "loops.csv") as tmp, open(tmp, "w") as fh:
         fh.write("query,match,score,yaw_rad,accepted\n")
         for q, m, s, y, a in zip(
             res.query, res.match, res.score, res.yaw, res.accepted, strict=True

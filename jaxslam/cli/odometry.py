@@ -105,6 +105,7 @@ def _load(path, max_scans, times_path=None):
 
 
 @functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=8)
 def _chunk_fn(cfg):
     """One jitted chunk per config, kept across calls (in-process runs reuse the compilation)."""
     import jax
@@ -128,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
     import jax.numpy as jnp
     import numpy as np
 
-    from jaxslam.cli._common import prepare_out, progress, write_summary
+    from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
     from jaxslam.errors import ConfigError
     from jaxslam.io.trajectory import poses_from_xytheta, write_tum
     from jaxslam.plot.registration import plot_trajectory
@@ -152,23 +153,29 @@ def run(args: argparse.Namespace) -> int:
     poses, infos = [], []
     t0 = time.perf_counter()
     bar = progress(total=S, desc="odometry")
-    for a in range(0, S, C):
-        p, m = pts[a : a + C], mask[a : a + C]
-        k = len(p)
-        if k < C:  # pad the last chunk with empty scans; their outputs are dropped
-            p = np.concatenate([p, np.zeros((C - k,) + p.shape[1:])])
-            m = np.concatenate([m, np.zeros((C - k,) + m.shape[1:], bool)])
-        state, info = chunk(state, p, m)
-        mats = np.asarray(info.pose.as_matrix())[:k]
-        poses.append(mats)
-        infos.append(
-            {
-                f: np.asarray(getattr(info, f))[:k]
-                for f in ("fitness", "rmse", "converged", "threshold")
-            }
-        )
-        bar.update(k)
+    done = 0
+    with StopOnInterrupt() as stop:
+        for a in range(0, S, C):
+            p, m = pts[a : a + C], mask[a : a + C]
+            k = len(p)
+            if k < C:  # pad the last chunk with empty scans; their outputs are dropped
+                p = np.concatenate([p, np.zeros((C - k,) + p.shape[1:])])
+                m = np.concatenate([m, np.zeros((C - k,) + m.shape[1:], bool)])
+            state, info = chunk(state, p, m)
+            mats = np.asarray(info.pose.as_matrix())[:k]
+            poses.append(mats)
+            infos.append(
+                {
+                    f: np.asarray(getattr(info, f))[:k]
+                    for f in ("fitness", "rmse", "converged", "threshold")
+                }
+            )
+            bar.update(k)
+            done += k
+            if done < S and stop():
+                break
     bar.close()
+    interrupted, S = done < S, done
     elapsed = time.perf_counter() - t0
     M = np.concatenate(poses)
     if is2d:
@@ -178,6 +185,7 @@ def run(args: argparse.Namespace) -> int:
         T4 = M
     write_tum(out / "trajectory.tum", stamps[:S], T4)
     summary = {
+        "interrupted": interrupted,
         "scans": int(S),
         "dimension": int(dim),
         "seconds_including_compile": elapsed,

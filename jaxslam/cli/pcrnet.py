@@ -63,7 +63,7 @@ def _check_positive(**values) -> None:
 def run_train(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from jaxslam.cli._common import prepare_out, progress, write_summary
+    from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
     from jaxslam.registration.learned import pcrnet_config, save_checkpoint, train, train_config
 
     _check_positive(steps=args.steps, points=args.points)
@@ -78,7 +78,8 @@ def run_train(args: argparse.Namespace) -> int:
         bar.update(1)
         bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
 
-    result = train(args.seed, model, cfg, callback=tick)
+    with StopOnInterrupt() as stop:
+        result = train(args.seed, model, cfg, callback=tick, should_stop=stop)
     bar.close()
     summary = result.summary() | {
         "width": args.width,
@@ -164,7 +165,10 @@ def _plot_losses(result, path) -> None:
     b.set_xlabel("step")
     b.set_ylabel("held-out mean rotation error (deg)")
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    from jaxslam.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
 
 
@@ -190,5 +194,8 @@ def _plot_errors(evaluation, path) -> None:
         axes[0, j].set_title(f"{table.dataset} ({table.count} pairs)")
         axes[0, j].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    from jaxslam.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)

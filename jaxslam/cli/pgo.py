@@ -4,6 +4,9 @@ from __future__ import annotations
 
 __all__ = ["register", "run"]
 
+# (relative, absolute) decrease below which a step ends the solve
+_TOLERANCES = {"gtsam": (1e-5, 1e-5), "tight": (1e-10, 1e-12)}
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
@@ -16,6 +19,11 @@ def register(subparsers) -> None:
         "GTSAM: optimiser construction and optimize()), excluding file loading; prepare_s is the "
         "one-off set-up before it (JAX: jit compilation; GTSAM: conversion to a "
         "NonlinearFactorGraph); load_s is reading the file; total_s is load + prepare + solve.",
+        epilog="Exit status: 0 converged (the stopping rule was met); 1 the solver stopped at "
+        "--max-iterations or at its damping limit first (the outputs are written and hold the best "
+        "estimate reached; summary.json names the reason in 'result'); 2 bad input (file, options); "
+        "3 the cost or the linear system became non-finite. Example: jaxslam pgo "
+        "$JAXSLAM_DATA/posegraph/se-sync/intel.g2o --out pgo_intel",
     )
     p.add_argument("file", help="g2o or TORO file (VERTEX_SE2/EDGE_SE2, SE3:QUAT, EDGE2/EDGE3 ...)")
     p.add_argument("--backend", choices=("jax", "gtsam"), default="jax")
@@ -27,7 +35,17 @@ def register(subparsers) -> None:
         help="robust kernel on loop closures (|i-j| != 1)",
     )
     p.add_argument("--robust-k", type=float, default=1.0, help="kernel parameter (whitened units)")
-    p.add_argument("--max-iterations", type=int, default=100)
+    p.add_argument(
+        "--max-iterations", type=int, default=100, help="accepted steps at most (default 100)"
+    )
+    p.add_argument(
+        "--tolerance",
+        choices=("gtsam", "tight"),
+        default="gtsam",
+        help="stopping rule: 'gtsam' stops when a step lowers the error by less than 1e-5 of it or "
+        "by less than 1e-5 (GTSAM's LevenbergMarquardtParams defaults; default); 'tight' uses "
+        "1e-10 and 1e-12 (the library's SolverConfig default, for comparisons to many digits)",
+    )
     p.add_argument("--damping", choices=("identity", "diagonal"), default="identity")
     p.add_argument(
         "--default-information",
@@ -70,9 +88,12 @@ def run(args) -> int:
     t_load = time.perf_counter()
     graph, data = load_posegraph(args.file, on_bad_information=args.bad_information, **kw)
     load_s = time.perf_counter() - t_load
+    rel_tol, abs_tol = _TOLERANCES[args.tolerance]
     cfg = SolverConfig(
         method=args.method,
         max_iterations=args.max_iterations,
+        rel_tol=rel_tol,
+        abs_tol=abs_tol,
         kernel=args.robust,
         kernel_k=args.robust_k,
         damping=args.damping,
@@ -116,6 +137,7 @@ def run(args) -> int:
             "file": args.file,
             "backend": args.backend,
             "method": args.method,
+            "tolerance": {"rule": args.tolerance, "rel_tol": rel_tol, "abs_tol": abs_tol},
             "robust": args.robust,
             "nodes": N,
             "edges": data.num_edges,
@@ -139,4 +161,4 @@ def run(args) -> int:
             },
         },
     )
-    return 0 if code == ResultCode.CONVERGED else 1
+    return {ResultCode.CONVERGED: 0, ResultCode.NONFINITE: 3}.get(code, 1)

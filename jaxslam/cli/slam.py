@@ -1,6 +1,8 @@
-"""``jaxslam slam LOG``: 2D laser SLAM over a CARMEN log (raw ``.clf.bz2`` or corrected ``.log.gz``).
+"""``jaxslam slam LOG``: 2D laser SLAM over a CARMEN log (raw ``.clf.bz2`` or corrected ``.log.gz``);
+``jaxslam slam --port PORT``: the same online, on an RPLIDAR's revolutions as they arrive.
 
-Thin: parses arguments, calls :class:`jaxslam.pipelines.slam.SlamPipeline`, writes
+Thin: parses arguments, calls :class:`jaxslam.pipelines.slam.SlamPipeline` (or
+:class:`jaxslam.pipelines.slam_live.LiveSlam` over the driver), writes
 ``trajectory.tum``, ``trajectory.csv``, ``graph.g2o``, ``map.png``, ``map.pgm`` + ``map.yaml``,
 ``loops.png`` and ``summary.json``.
 """
@@ -8,20 +10,38 @@ Thin: parses arguments, calls :class:`jaxslam.pipelines.slam.SlamPipeline`, writ
 from __future__ import annotations
 
 import argparse
+import math
+from pathlib import Path
 
 __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("slam", help="2D laser SLAM over a CARMEN log")
-    p.add_argument("log", help="CARMEN log (.log, .log.gz, .clf, .clf.bz2)")
-    p.add_argument("--odometry", choices=("wheel", "none"), default="wheel")
+    p = subparsers.add_parser("slam", help="2D laser SLAM over a CARMEN log or a live RPLIDAR")
+    p.add_argument("log", nargs="?", default=None, help="CARMEN log (.log, .log.gz, .clf, .clf.bz2)")
+    p.add_argument("--odometry", choices=("wheel", "none"), default=None,
+                   help="log: wheel (default) or none; live: none (no odometry on the serial line)")
     p.add_argument("--loops", choices=("search", "scancontext", "both", "none"), default="search")
     p.add_argument("--backend", choices=("jax", "gtsam"), default="jax")
     p.add_argument("--relations", default=None, help="Freiburg .relations file of the log")
     p.add_argument("--reference", action="store_true",
                    help="use the log's own FLASER poses as the ATE reference (corrected logs)")
     p.add_argument("--max-scans", type=int, default=None)
+    live = p.add_argument_group("live (instead of LOG)")
+    live.add_argument("--port", default=None, help="RPLIDAR serial port (or the emulator's pty)")
+    live.add_argument("--scans", type=int, default=None, help="stop after N revolutions (default: Ctrl-C)")
+    live.add_argument("--express", action="store_true", help="express scans (~720 samples per turn)")
+    live.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "THETA"),
+                      help="pose of the first scan: outputs in that (world) frame")
+    live.add_argument("--baudrate", type=int, default=None, help="default 115200 (A1)")
+    live.add_argument("--timeout", type=float, default=None,
+                      help="seconds without data that end the stream (default 2)")
+    live.add_argument("--motor", choices=("dtr", "pwm", "both", "none"), default=None,
+                      help="how the driver spins the motor (default dtr)")
+    live.add_argument("--beams", type=int, default=None,
+                      help="bins per revolution (default 360, 720 with --express)")
+    live.add_argument("--truth", default=None,
+                      help="the emulator's truth CSV (scan,t,x,y,theta): ATE in summary.json")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -29,14 +49,17 @@ def register(subparsers) -> None:
 def _write_outputs(out, res, cfg) -> None:
     import numpy as np
 
+    from jaxslam.io.atomic import atomic_path
     from jaxslam.io.g2o import G2OData, write_g2o
     from jaxslam.io.mapserver import FREE, OCCUPIED, UNKNOWN, write_map
     from jaxslam.io.trajectory import poses_from_xytheta, write_tum
 
     write_tum(out / "trajectory.tum", res.timestamps, poses_from_xytheta(res.poses))
-    rows = np.column_stack([np.arange(len(res.poses)), res.timestamps, res.poses])
-    np.savetxt(out / "trajectory.csv", rows, delimiter=",", header="scan_index,timestamp,x,y,theta",
-               comments="", fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f"])
+    index = np.arange(len(res.poses)) if res.scan_index is None else res.scan_index
+    rows = np.column_stack([index, res.timestamps, res.poses])
+    with atomic_path(out / "trajectory.csv") as tmp:
+        np.savetxt(tmp, rows, delimiter=",", header="scan_index,timestamp,x,y,theta",
+                   comments="", fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f"])
     edges = np.concatenate([res.odometry_edges, res.loop_edges]).reshape(-1, 2)
     meas = np.concatenate([res.odometry_measurements, res.loop_measurements]).reshape(-1, 3)
     info_o = np.diag(1.0 / np.square(cfg.odometry_sigma))
@@ -61,7 +84,8 @@ def _write_outputs(out, res, cfg) -> None:
         origin = np.asarray(res.grid.origin)
         write_map(out / "map", data, res.grid.resolution, (origin[0], origin[1], 0.0))
         img = np.where(seen, 1.0 / (1.0 + np.exp(lo)), 0.5)
-        plt.imsave(out / "map.png", img[::-1], cmap="gray", vmin=0, vmax=1)
+        with atomic_path(out / "map.png") as tmp:
+            plt.imsave(tmp, img[::-1], cmap="gray", vmin=0, vmax=1)
         fig, ax = plt.subplots(figsize=(8, 8))
         ax.plot(res.poses[:, 0], res.poses[:, 1], lw=0.6, label="trajectory")
         kp = res.keyframe_poses
@@ -69,24 +93,60 @@ def _write_outputs(out, res, cfg) -> None:
             ax.plot([kp[i, 0], kp[j, 0]], [kp[i, 1], kp[j, 1]], "r-", lw=0.5)
         ax.set_aspect("equal")
         ax.set_title(f"{len(res.loop_edges)} accepted loop edges (red)")
-        fig.savefig(out / "loops.png", dpi=120)
+        with atomic_path(out / "loops.png") as tmp:
+            fig.savefig(tmp, dpi=120)
         plt.close(fig)
 
 
+_LOG_ONLY = ("relations", "reference", "max_scans")
+_LIVE_ONLY = ("scans", "express", "initial_pose", "baudrate", "timeout", "motor", "beams", "truth")
+
+
+def _check(args) -> None:
+    """Argument checks before JAX is imported."""
+    from jaxslam.errors import ConfigError
+
+    if (args.log is None) == (args.port is None):
+        raise ConfigError("give exactly one of LOG (a CARMEN log) or --port PORT (a live RPLIDAR)")
+    if args.loops in ("scancontext", "both"):
+        raise ConfigError("--loops scancontext/both is not implemented yet; use search or none")
+    flag = lambda k: "--" + k.replace("_", "-")  # noqa: E731
+    if args.port is None:
+        given = [flag(k) for k in _LIVE_ONLY if getattr(args, k) not in (None, False)]
+        if given:
+            raise ConfigError(f"{', '.join(given)} need --port (live); a log run takes LOG options")
+        if args.max_scans is not None and args.max_scans < 2:
+            raise ConfigError("--max-scans must be >= 2")
+        return
+    given = [flag(k) for k in _LOG_ONLY if getattr(args, k) not in (None, False)]
+    if given:
+        raise ConfigError(f"{', '.join(given)} need LOG; a live run (--port) has no log")
+    if args.odometry == "wheel":
+        raise ConfigError("--odometry wheel needs LOG: the serial line carries no wheel odometry")
+    if args.scans is not None and args.scans < 2:
+        raise ConfigError(f"--scans must be >= 2, got {args.scans}")
+    if args.timeout is not None and not args.timeout > 0:
+        raise ConfigError(f"--timeout must be > 0, got {args.timeout}")
+    if args.beams is not None and args.beams < 8:
+        raise ConfigError(f"--beams must be >= 8, got {args.beams}")
+    if args.initial_pose is not None and not all(math.isfinite(v) for v in args.initial_pose):
+        raise ConfigError(f"--initial-pose must be finite, got {args.initial_pose}")
+    if args.truth is not None and not Path(args.truth).parent.is_dir():
+        raise ConfigError(f"--truth {args.truth}: its folder does not exist")
+
+
 def run(args: argparse.Namespace) -> int:
+    _check(args)
     import jax
 
     jax.config.update("jax_enable_x64", True)
+    if args.port is not None:
+        return _run_live(args)
 
-    from jaxslam.cli._common import prepare_out, progress, write_summary
-    from jaxslam.errors import ConfigError
+    from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
     from jaxslam.io.carmen import read_carmen
     from jaxslam.pipelines.slam import SlamConfig, SlamPipeline
 
-    if args.max_scans is not None and args.max_scans < 2:
-        raise ConfigError("--max-scans must be >= 2")
-    if args.loops in ("scancontext", "both"):
-        raise ConfigError("--loops scancontext/both is not implemented yet; use search or none")
     out = prepare_out(args.out)
     log = read_carmen(args.log, max_scans=args.max_scans)
     relations = None
@@ -95,12 +155,51 @@ def run(args: argparse.Namespace) -> int:
 
         r = read_relations(args.relations)
         relations = (r.t1, r.t2, r.delta)
-    cfg = SlamConfig(odometry=args.odometry, loops=args.loops, backend=args.backend)
+    cfg = SlamConfig(odometry=args.odometry or "wheel", loops=args.loops, backend=args.backend)
     bar = progress(total=len(log), desc="slam")
     bar.update(1)
-    res = SlamPipeline(log, cfg, relations=relations, reference=log.poses if args.reference else None,
-                       progress=bar.update).run()
+    with StopOnInterrupt() as stop:
+        res = SlamPipeline(log, cfg, relations=relations, reference=log.poses if args.reference else None,
+                           progress=bar.update, should_stop=stop).run()
     bar.close()
     _write_outputs(out, res, cfg)
     write_summary(out, res.summary())
+    return 0
+
+
+def _run_live(args: argparse.Namespace) -> int:
+    from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
+    from jaxslam.errors import DataFormatError
+    from jaxslam.io.rplidar import DEFAULT_BAUDRATE, RPLidar
+    from jaxslam.pipelines.slam_live import LiveSlam, live_config, read_truth, truth_metrics
+
+    out = prepare_out(args.out)
+    cfg = live_config(loops=args.loops, backend=args.backend)
+    timeout = 2.0 if args.timeout is None else args.timeout
+    motor = args.motor or "dtr"
+    beams = args.beams or (720 if args.express else 360)
+    driver = RPLidar(args.port, args.baudrate or DEFAULT_BAUDRATE, timeout,
+                     motor=None if motor == "none" else motor)
+    bar = progress(total=args.scans, desc="slam (live)")
+    with driver, StopOnInterrupt() as stop:
+        scans = driver.iter_scans(max_scans=args.scans, express=args.express, timeout=timeout)
+        live = LiveSlam(scans, cfg, beams=beams, initial_pose=args.initial_pose, max_scans=args.scans,
+                        should_stop=stop, progress=bar.update, driver_stats=lambda: driver.stats)
+        warm_s = live.warm_up()  # compile before the scans flow: the lag is the steady state's
+        res = live.run()
+    bar.close()
+    res.metrics["warm_up_s"] = warm_s
+    res.metrics["port"] = args.port
+    res.metrics["express"] = bool(args.express)
+    truth_error = None
+    if args.truth is not None:
+        try:
+            res.metrics.update(truth_metrics(res, read_truth(args.truth)))
+        except DataFormatError as e:  # the run's outputs are still written, then the error
+            truth_error = e
+            res.metrics["truth_error"] = str(e)
+    _write_outputs(out, res, cfg)
+    write_summary(out, res.summary())
+    if truth_error is not None:
+        raise truth_error
     return 0

@@ -26,7 +26,10 @@ def _write_estimates(path, estimates, mask) -> None:
     k, j = np.nonzero(m)
     rows = np.column_stack([k, E[k, j]])
     head = "step," + ",".join(f"x{i + 1}" for i in range(E.shape[-1]))
-    np.savetxt(path, rows, delimiter=",", header=head, comments="", fmt="%.9g")
+    from jaxslam.io.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, rows, delimiter=",", header=head, comments="", fmt="%.9g")
 
 
 def _mc(simulate, filt, truth, alive, keys, c):

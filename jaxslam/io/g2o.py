@@ -62,6 +62,7 @@ import numpy as np
 
 from jaxslam.errors import DataFormatError
 from jaxslam.io._text import iter_lines, parse_floats
+from jaxslam.io.atomic import write_text_atomic
 
 __all__ = [
     "G2OData",
@@ -597,7 +598,7 @@ def write_g2o(path: str | Path, data: G2OData, poses: np.ndarray | None = None) 
         )
     for f in data.fixed:
         lines.append(f"FIX {int(f)}")
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n")
     return path
 
 

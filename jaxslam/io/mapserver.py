@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxslam.errors import DataFormatError
+from jaxslam.io.atomic import write_bytes_atomic, write_text_atomic
 
 __all__ = ["OccupancyMap", "write_map", "read_map", "OCCUPIED", "FREE", "UNKNOWN"]
 
@@ -52,12 +53,11 @@ def write_map(
     img = img[::-1]  # top row = largest y
     pgm = stem.with_suffix(".pgm")
     h, w = img.shape
-    with open(pgm, "wb") as f:
-        f.write(f"P5\n# jaxslam map\n{w} {h}\n255\n".encode())
-        f.write(img.tobytes())
+    write_bytes_atomic(pgm, f"P5\n# jaxslam map\n{w} {h}\n255\n".encode() + img.tobytes())
     yml = stem.with_suffix(".yaml")
     ox, oy, oyaw = (float(v) for v in origin)
-    yml.write_text(
+    write_text_atomic(
+        yml,
         f"image: {pgm.name}\nmode: trinary\nresolution: {float(resolution):.6g}\n"
         f"origin: [{ox:.6f}, {oy:.6f}, {oyaw:.6f}]\nnegate: 0\n"
         f"occupied_thresh: {occupied_thresh}\nfree_thresh: {free_thresh}\n"

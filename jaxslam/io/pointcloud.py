@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxslam.errors import DataFormatError
+from jaxslam.io.atomic import atomic_path
 
 __all__ = [
     "PointCloudFile",
@@ -335,7 +336,7 @@ def write_ply(path: str | Path, points: np.ndarray, *, binary: bool = True, fiel
     fmt = "binary_little_endian" if binary else "ascii"
     head = ["ply", f"format {fmt} 1.0", f"element vertex {len(pts)}"]
     head += [f"property float {nm}" for nm in names] + ["end_header"]
-    with open(path, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(("\n".join(head) + "\n").encode("ascii"))
         if binary:
             rec = np.empty(len(pts), dtype=[(nm, "<f4") for nm in names])
@@ -365,7 +366,7 @@ def write_pcd(path: str | Path, points: np.ndarray, *, binary: bool = True) -> P
         f"POINTS {n}",
         f"DATA {'binary' if binary else 'ascii'}",
     ]
-    with open(path, "wb") as f:
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
         f.write(("\n".join(head) + "\n").encode("ascii"))
         if binary:
             f.write(pts.astype("<f4").tobytes())

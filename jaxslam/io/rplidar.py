@@ -710,6 +710,7 @@ class Recording(NamedTuple):
         info, health: the device's answers (first session that gave them; ``None`` if none did).
         error: the error that ended the recording early (``None`` when complete).
         reconnects: reconnection attempts made.
+        interrupted: stopped early on request (``should_stop``).
     """
 
     scans: list[Scan]
@@ -718,6 +719,7 @@ class Recording(NamedTuple):
     health: Health | None
     error: RPLidarError | None
     reconnects: int
+    interrupted: bool = False
 
 
 def record_scans(
@@ -731,6 +733,7 @@ def record_scans(
     max_backoff_s: float = 8.0,
     on_scan=None,
     sleep=time.sleep,
+    should_stop=None,
 ) -> Recording:
     """Record ``n_scans`` revolutions, keeping what was completed when the device goes away.
 
@@ -746,6 +749,8 @@ def record_scans(
         reconnect: reconnection attempts allowed after a failure.
         on_scan: called with each revolution as it completes (e.g. a progress bar).
         sleep: the wait function (tests pass a fake).
+        should_stop: ``() -> bool`` asked after every revolution; True ends the recording there
+            (the device is stopped and the port closed as at the end of a full recording).
 
     Returns:
         A :class:`Recording`; ``error`` says why it is short, if it is.
@@ -757,7 +762,8 @@ def record_scans(
     info = health = None
     error: RPLidarError | None = None
     attempts = 0
-    while len(scans) < n_scans:
+    interrupted = False
+    while len(scans) < n_scans and not interrupted:
         d = None
         try:
             d = make_driver()
@@ -770,6 +776,9 @@ def record_scans(
                     scans.append(sc)
                     if on_scan is not None:
                         on_scan(sc)
+                    if len(scans) < n_scans and should_stop is not None and should_stop():
+                        interrupted = True
+                        break
             error = None
         except RPLidarError as e:
             error = e
@@ -777,11 +786,11 @@ def record_scans(
             if d is not None and d._parser is not None:
                 for k, v in d.stats.items():
                     totals[k] = totals.get(k, 0) + int(v)
-        if error is None or attempts >= reconnect:
+        if error is None or interrupted or attempts >= reconnect:
             break
         sleep(min(backoff_s * 2**attempts, max_backoff_s))
         attempts += 1
-    return Recording(scans, totals, info, health, error, attempts)
+    return Recording(scans, totals, info, health, error, attempts, interrupted)
 
 
 # --------------------------------------------------------------------------- calibration

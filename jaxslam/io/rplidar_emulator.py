@@ -12,8 +12,19 @@ starts the device already scanning (a previous session left it on), ``stale_byte
 right before the first answer, ``disconnect_after`` closes the port after that many scan bytes.
 The emulator logs what it sent (:class:`EmulatorLog`) so tests can check every packet.
 
-``realtime=True`` paces the data at the A1's rate (2,000 samples/s standard, 4,000 express);
-``realtime=False`` sends as fast as the client reads (back-pressure, no loss), for tests.
+``realtime=True`` paces the data at the A1's rate (2,000 samples/s standard, 4,000 express),
+``speed`` times faster when asked; ``realtime=False`` sends as fast as the client reads
+(back-pressure, no loss), for tests.
+
+With ``scene`` (a :class:`jaxslam.sim.laser.LiveWorld`: an occupancy-image world, a robot driving
+a route, walking people) the scans are those of the moving robot instead: each revolution is cast
+from the robot's pose at the revolution's start (revolution ``k`` at ``k / 5.5`` s of the device's
+clock, so the truth is the same however fast the client reads), with the sensor model of the
+scene. The robot stands at its start until the first scan request. Every revolution that begins
+(standard: the start-flagged node; express: the sample where the angle wraps, as the driver
+splits) is logged in :attr:`EmulatorLog.truth` as ``(scan, t, x, y, theta)`` when its first packet
+is sent, and written to ``truth_path`` (CSV) as it goes; ``scan`` counts the logged revolutions
+from 0, so in one clean scan session the driver's scan ``k`` is truth row ``k``.
 """
 
 from __future__ import annotations
@@ -130,6 +141,8 @@ class EmulatorLog:
     stalls: int = 0
     stale_written: int = 0
     requests: list[int] = field(default_factory=list)
+    truth: list[tuple[int, float, float, float, float]] = field(default_factory=list)
+    truth_people: list[np.ndarray] = field(default_factory=list)  # (P, 2) per truth row
 
 
 _INFO = P.DeviceInfo(model=0x18, firmware=(1, 29), hardware=7, serial_number="00" * 16)
@@ -149,6 +162,10 @@ class RPLidarEmulator:
         samples_per_rev: standard-scan samples per revolution (A1: ~360 at 5.5 Hz).
         range_noise_mm: standard deviation of the range noise.
         dropout: probability that a sample has no return (distance 0).
+        scene: a :class:`jaxslam.sim.laser.LiveWorld` to serve instead of ``world`` (see the module
+            docstring); its sensor model replaces ``range_noise_mm`` and ``dropout``.
+        speed: with ``realtime``, pace the stream this many times faster than the device.
+        truth_path: CSV written with the truth rows (``scan,t,x,y,theta``) while serving a scene.
     """
 
     def __init__(
@@ -163,9 +180,16 @@ class RPLidarEmulator:
         range_noise_mm: float = 2.0,
         dropout: float = 0.02,
         chunk_packets: int = 64,
+        scene=None,
+        speed: float = 1.0,
+        truth_path=None,
     ) -> None:
         if samples_per_rev < 32 or chunk_packets < 1:
             raise ConfigError("samples_per_rev must be >= 32 and chunk_packets >= 1")
+        if not speed > 0:
+            raise ConfigError(f"speed must be > 0, got {speed}")
+        if truth_path is not None and scene is None:
+            raise ConfigError("truth_path needs a scene (a moving robot in a world)")
         self.seed = int(seed)
         self.faults = faults or Faults()
         self.realtime = bool(realtime)
@@ -175,6 +199,16 @@ class RPLidarEmulator:
         self.range_noise_mm = float(range_noise_mm)
         self.dropout = float(dropout)
         self.chunk_packets = int(chunk_packets)
+        self.scene = scene
+        self.speed = float(speed)
+        self.truth_path = truth_path
+        self._truth_file = None
+        self._wq: list[tuple[bytes, object]] = []  # scene mode: packets generated ahead
+        self._rev_logged = False  # the scene's current revolution has its truth row
+        self._scene_started = False
+        self._measure_calls = 0
+        self._xprev: float | None = None  # express: angle of the last sample generated
+        self._seen_mid = True
         self._rng = np.random.default_rng(self.seed)
         self._fault_rng = np.random.default_rng([self.seed, 1])
         serial = self._rng.integers(0, 256, 16).astype(np.uint8).tobytes().hex().upper()
@@ -209,6 +243,10 @@ class RPLidarEmulator:
         tty.setraw(self._slave)
         os.set_blocking(self._master, False)
         self.port = os.ttyname(self._slave)
+        if self.truth_path is not None:
+            self._truth_file = open(self.truth_path, "w")  # noqa: SIM115 - closed in stop()
+            self._truth_file.write("scan,t,x,y,theta\n")
+            self._truth_file.flush()
         if self.faults.stale_scan:
             self._begin_scan("standard")
         self._thread = threading.Thread(target=self._serve, name="rplidar-emulator", daemon=True)
@@ -221,6 +259,9 @@ class RPLidarEmulator:
         if self._thread is not None:
             self._thread.join(timeout)
         self._close_fds()
+        if self._truth_file is not None:
+            self._truth_file.close()
+            self._truth_file = None
 
     def disconnect(self) -> None:
         """Simulate unplugging the device: close the pty now."""
@@ -352,7 +393,9 @@ class RPLidarEmulator:
             self._send(P.encode_descriptor(3, 0, P.TYPE_HEALTH) + P.encode_health(self.health))
         elif cmd == P.CMD_GET_SAMPLERATE:
             self._send(P.encode_descriptor(4, 0, P.TYPE_SAMPLERATE) + P.encode_samplerate(_RATE))
-        elif cmd in (P.CMD_SCAN, P.CMD_FORCE_SCAN):
+        elif cmd in (P.CMD_SCAN, P.CMD_FORCE_SCAN, P.CMD_EXPRESS_SCAN):
+            self._scene_started = True  # the robot starts driving at the first scan request
+        if cmd in (P.CMD_SCAN, P.CMD_FORCE_SCAN):
             self._send(P.encode_descriptor(5, 1, P.TYPE_SCAN))
             self._begin_scan("standard")
         elif cmd == P.CMD_EXPRESS_SCAN:
@@ -368,6 +411,8 @@ class RPLidarEmulator:
         self._cap_first = True
         self._cap_angle = float(self._rng.uniform(0, 360))
         self._next_emit = time.monotonic()
+        self._wq.clear()  # a new session: what was generated ahead is never sent
+        self._xprev, self._seen_mid = None, True
 
     def stream(self, n_packets: int, mode: str = "standard") -> bytes:
         """Bytes of one scan session of ``n_packets`` packets with the faults applied, without a
@@ -380,6 +425,7 @@ class RPLidarEmulator:
             raise ConfigError(f"mode must be 'standard' or 'express', got {mode!r}")
         if self._thread is not None:
             raise ConfigError("stream() is for an emulator that is not serving")
+        self._scene_started = True  # a stream is a scan session: the robot drives
         self._begin_scan(mode)
         pkts, truth = self._standard(n_packets) if mode == "standard" else self._express(n_packets)
         self._out.clear()
@@ -402,13 +448,13 @@ class RPLidarEmulator:
             return
         if self._mode == "standard":
             per = 1
-            period = 1.0 / 2000.0
+            period = 1.0 / 2000.0 / self.speed
         else:
             per = 32
-            period = 32.0 / 4000.0
+            period = 32.0 / 4000.0 / self.speed
         if self.realtime:
             k = max(1, int((now - self._next_emit) / period) + 1)
-            k = min(k, self.chunk_packets)
+            k = min(k, int(self.chunk_packets * max(1.0, self.speed)))
             self._next_emit += k * period
         else:
             k = self.chunk_packets
@@ -426,6 +472,10 @@ class RPLidarEmulator:
         return np.where(ok, mm, 0.0), ok
 
     def _standard(self, k: int) -> tuple[list[bytes], None]:
+        if self.scene is not None:
+            while len(self._wq) < k:
+                self._scene_standard_revolution()
+            return self._pop_scene(k), None
         n = self.samples_per_rev
         idx = self._sample + np.arange(k)
         self._sample += k
@@ -440,26 +490,127 @@ class RPLidarEmulator:
         return [raw[i * 5 : i * 5 + 5] for i in range(k)], None
 
     def _express(self, k: int) -> tuple[list[bytes], list[tuple[np.ndarray, np.ndarray]]]:
-        # capsule start angles advance by 360 * 32 / 720 deg (720 samples per revolution)
-        step = 360.0 * 32 / (2 * self.samples_per_rev)
+        if self.scene is not None:
+            truth: list[tuple[np.ndarray, np.ndarray]] = []
+            while len(self._wq) < k:
+                self._scene_express_capsules()
+            pkts = self._pop_scene(k, truth)
+            return pkts, truth
         pkts, truth = [], []
         for _ in range(k):
-            s_q6 = int(round(self._cap_angle * 64)) % (360 * 64)
-            nxt = (self._cap_angle + step + self._rng.uniform(-0.2, 0.2)) % 360.0
-            n_q6 = int(round(nxt * 64)) % (360 * 64)
-            diff = (n_q6 - s_q6) / 64.0
-            if diff < 0:
-                diff += 360.0
-            off = self._rng.integers(0, 64, 32)
-            base = s_q6 / 64.0 + np.arange(32) * diff / 32.0
-            true_ang = (base - off / 8.0) % 360.0
+            s_q6, first, off, true_ang = self._next_capsule()
             mm, _ = self._ranges_mm(true_ang)
             mm = np.round(mm)
-            pkts.append(P.encode_capsule(s_q6, self._cap_first, mm * 4, off))
+            pkts.append(P.encode_capsule(s_q6, first, mm * 4, off))
             truth.append((true_ang, mm))
-            self._cap_first = False
-            self._cap_angle = nxt
         return pkts, truth
+
+    def _next_capsule(self):
+        """The next express capsule's start angle (q6), start flag, 32 angle offsets and the true
+        angles of its samples; advances the capsule angle (360 * 32 / 720 deg per capsule at 720
+        samples per revolution, with jitter)."""
+        step = 360.0 * 32 / (2 * self.samples_per_rev)
+        s_q6 = int(round(self._cap_angle * 64)) % (360 * 64)
+        nxt = (self._cap_angle + step + self._rng.uniform(-0.2, 0.2)) % 360.0
+        n_q6 = int(round(nxt * 64)) % (360 * 64)
+        diff = (n_q6 - s_q6) / 64.0
+        if diff < 0:
+            diff += 360.0
+        off = self._rng.integers(0, 64, 32)
+        true_ang = (s_q6 / 64.0 + np.arange(32) * diff / 32.0 - off / 8.0) % 360.0
+        first = self._cap_first
+        self._cap_first = False
+        self._cap_angle = nxt
+        return s_q6, first, off, true_ang
+
+    # ------------------------------------------------------------------ scene (moving robot)
+    def _scene_revolution_start(self):
+        """A revolution begins: advance the scene unless its current one has no truth row yet.
+        Before the first scan request (a device left scanning) the robot stands and nothing is
+        logged: the driver flushes those bytes."""
+        sc = self.scene
+        if sc.revolution < 0 or (self._rev_logged and self._scene_started):
+            sc.next_revolution()
+        if not self._scene_started:
+            return None
+        self._rev_logged = True
+        pose = np.asarray(sc._robot.pose, np.float64)
+        ppl = np.asarray(sc._people.position, np.float64)[: sc.people_count]
+        t = sc.revolution * sc.lidar.period
+        return (float(t), float(pose[0]), float(pose[1]), float(pose[2])), ppl
+
+    def _scene_measure(self, angles_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.scene.revolution < 0:
+            self.scene.next_revolution()  # a partial revolution before the first start: at rest
+        self._measure_calls += 1
+        r, q = self.scene.measure(-np.deg2rad(angles_deg), self._measure_calls)
+        return r * 1000.0, q
+
+    def _log_truth(self, row) -> None:
+        (t, x, y, th), ppl = row
+        k = len(self.log.truth)
+        self.log.truth.append((k, t, x, y, th))
+        self.log.truth_people.append(ppl)
+        if self._truth_file is not None:
+            self._truth_file.write(f"{k},{t:.6f},{x:.6f},{y:.6f},{th:.6f}\n")
+            self._truth_file.flush()
+
+    def _pop_scene(self, k: int, truth: list | None = None) -> list[bytes]:
+        items, self._wq[:k] = self._wq[:k], []
+        pkts = []
+        for pkt, extra in items:
+            row, tr = extra if truth is not None else (extra, None)
+            if row is not None:
+                self._log_truth(row)
+            if truth is not None:
+                truth.append(tr)
+            pkts.append(pkt)
+        return pkts
+
+    def _scene_standard_revolution(self) -> None:
+        n = self.samples_per_rev
+        j = np.arange(n)
+        ang = (j * (360.0 / n) + 0.15 + self._rng.uniform(-0.05, 0.05, n)) % 360.0
+        row = self._scene_revolution_start()
+        mm, q = self._scene_measure(ang)
+        raw = P.encode_nodes(
+            j == 0, q, np.round(ang * 64).astype(np.int64), np.round(mm * 4).astype(np.int64)
+        )
+        self._wq.extend((raw[i * 5 : i * 5 + 5], row if i == 0 else None) for i in range(n))
+
+    def _scene_express_capsules(self) -> None:
+        """Capsules up to the one where the angle wraps (a revolution begins, as the driver's
+        grouping sees it: past the far side since the last start), cast from the pose of the
+        revolution each sample belongs to."""
+        caps, angs, wrap_at = [], [], None
+        for _ in range(64):
+            s_q6, first, off, true_ang = self._next_capsule()
+            caps.append((s_q6, first, off))
+            for i, a in enumerate(true_ang):
+                if self._xprev is not None and a < self._xprev - 180.0 and self._seen_mid:
+                    wrap_at = 32 * (len(caps) - 1) + i
+                    self._seen_mid = False
+                if 90.0 <= a <= 270.0:
+                    self._seen_mid = True
+                self._xprev = float(a)
+            angs.append(true_ang)
+            if wrap_at is not None:
+                break
+        ang = np.concatenate(angs)
+        w = ang.shape[0] if wrap_at is None else wrap_at
+        mm = np.zeros(ang.shape[0])
+        row = None
+        if w > 0:
+            mm[:w], _ = self._scene_measure(ang[:w])
+        if wrap_at is not None:
+            row = self._scene_revolution_start()
+            mm[w:], _ = self._scene_measure(ang[w:])
+        mm = np.round(mm)
+        for c, (s_q6, first, off) in enumerate(caps):
+            d = mm[32 * c : 32 * c + 32]
+            pkt = P.encode_capsule(s_q6, first, d * 4, off)
+            last = c == len(caps) - 1
+            self._wq.append((pkt, (row if last else None, (ang[32 * c : 32 * c + 32], d))))
 
     def _emit_packets(self, pkts: list[bytes], truth) -> None:
         f = self.faults

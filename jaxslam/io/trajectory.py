@@ -15,6 +15,7 @@ import numpy as np
 
 from jaxslam.errors import DataFormatError
 from jaxslam.io._text import iter_lines, parse_floats
+from jaxslam.io.atomic import atomic_path
 
 __all__ = [
     "poses_from_xytheta",
@@ -122,7 +123,7 @@ def write_tum(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> Pa
         raise ValueError(f"{len(t)} timestamps for {len(P)} poses")
     q = quat_from_rotmat(P[:, :3, :3])
     rows = np.concatenate([t[:, None], P[:, :3, 3], q], 1)
-    with open(path, "w") as f:
+    with atomic_path(path) as tmp, open(tmp, "w") as f:
         f.write("# timestamp tx ty tz qx qy qz qw\n")
         np.savetxt(f, rows, fmt="%.9f")
     return path
@@ -157,7 +158,8 @@ def write_kitti(path: str | Path, poses: np.ndarray) -> Path:
     """Write KITTI poses: the 12 values of each row-major 3x4 ``[R | t]`` per line."""
     path = Path(path)
     P = _as_poses(poses)
-    np.savetxt(path, P[:, :3, :4].reshape(len(P), 12), fmt="%.9e")
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, P[:, :3, :4].reshape(len(P), 12), fmt="%.9e")
     return path
 
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import functools
 import os
+import threading
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
@@ -28,6 +30,7 @@ __all__ = [
     "default_config",
     "run_simulated",
     "monte_carlo",
+    "monte_carlo_groups",
     "default_streams",
     "nees_band",
     "nees_in_band_fraction",
@@ -121,6 +124,7 @@ def monte_carlo(
     axis: str = "runs",
     streams: int | None = None,
     dtype=jnp.float64,
+    callback: Callable[[int, int], None] | None = None,
 ) -> MonteCarloResult:
     """``n_runs`` independent simulated runs, batched in one compiled program.
 
@@ -148,6 +152,10 @@ def monte_carlo(
         streams: concurrent executions without a mesh; default: one per available CPU core on
             the CPU backend (at most one per chunk of runs), 1 on other backends.
         dtype: float dtype of the simulation and filter.
+        callback: progress report for long runs (unsharded, untraced calls only): the runs go in
+            equal groups of at most ``batch_size`` (:func:`monte_carlo_groups`), ``streams`` groups
+            at a time; ``callback(0, n_runs)`` is called once the program is compiled and
+            ``callback(done, n_runs)`` each time a group finishes. The numbers are the same.
     """
     if n_runs < 1:
         raise ConfigError(f"monte_carlo: n_runs must be >= 1, got {n_runs}")
@@ -163,6 +171,8 @@ def monte_carlo(
         traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves((key, params)))
         if streams is None:
             streams = default_streams(n_runs, batch_size)
+        if callback is not None and not traced:
+            return _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, callback)
         if traced or streams == 1:
             return _mc_local(keys, params, scenario, config, min(batch_size, n_runs), dtype)
         return _mc_streams(keys, params, scenario, config, batch_size, dtype, streams)
@@ -221,6 +231,37 @@ def _mc_streams(keys, params, scenario, config, batch_size, dtype, streams) -> M
 
     with ThreadPoolExecutor(max_workers=streams) as ex:
         outs = list(ex.map(work, parts))
+    return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *outs)
+
+
+def monte_carlo_groups(n_runs: int, batch_size: int = 32) -> tuple[int, int]:
+    """How :func:`monte_carlo` with a ``callback`` splits ``n_runs``: (number of groups, runs per
+    group), the groups equal (the last padded with copies of the last key, dropped) so that one
+    compiled program serves all of them."""
+    n_groups = -(-n_runs // batch_size)
+    return n_groups, -(-n_runs // n_groups)
+
+
+def _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, callback) -> MonteCarloResult:
+    n = keys.shape[0]
+    n_groups, g = monte_carlo_groups(n, batch_size)
+    pad = n_groups * g - n
+    if pad:
+        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
+    groups = [keys[i * g : (i + 1) * g] for i in range(n_groups)]
+    program = _mc_local.lower(groups[0], params, scenario, config, g, dtype).compile()
+    callback(0, n)
+    lock, done = threading.Lock(), [0]
+
+    def work(i):
+        res = jax.block_until_ready(program(groups[i], params))
+        with lock:
+            done[0] += min(g, n - i * g)
+            callback(done[0], n)
+        return res
+
+    with ThreadPoolExecutor(max_workers=max(1, min(streams, n_groups))) as ex:
+        outs = list(ex.map(work, range(n_groups)))
     return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *outs)
 
 

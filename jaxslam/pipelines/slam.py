@@ -25,7 +25,7 @@ from jaxslam.pipelines._slam_loops import LoopConfig, loop_candidates, match_can
 from jaxslam.pipelines.slam_metrics import ate_se2, relations_error
 from jaxslam.registration.correlative import CorrelativeConfig, CorrelativeParams
 
-__all__ = ["SlamConfig", "SlamResult", "SlamPipeline", "run_slam"]
+__all__ = ["SlamConfig", "SlamResult", "SlamPipeline", "IncrementalSlam", "frontend_config", "run_slam"]
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,10 @@ class SlamResult:
         time_s, compile_s: wall time of the whole run and of the first (compiling) chunk's excess.
         log_duration_s: span of the log's stamps.
         metrics: relations error / ATE entries where references were given.
+        interrupted: the run stopped early on request (``should_stop``); the results cover the
+            scans processed until then.
+        scan_index: (S,) source number of each scan (the live path skips empty revolutions);
+            None = ``0 .. S-1``.
     """
 
     poses: np.ndarray
@@ -108,9 +112,12 @@ class SlamResult:
     compile_s: float
     log_duration_s: float
     metrics: dict = field(default_factory=dict)
+    interrupted: bool = False
+    scan_index: np.ndarray | None = None
 
     def summary(self) -> dict:
         out = {
+            "interrupted": self.interrupted,
             "scans": int(self.poses.shape[0]),
             "keyframes": int(self.keyframes.shape[0]),
             "loops_tried": int(self.loops_tried),
@@ -145,6 +152,7 @@ def _between(a, b):
 
 # one compile per front-end configuration and chunk shape, shared by every run in the process
 _run_chunk = jax.jit(frontend.run, static_argnames="config")
+_init = jax.jit(frontend.init, static_argnames="config")
 
 
 def _chunk(X, a: int, C: int):
@@ -156,46 +164,87 @@ def _chunk(X, a: int, C: int):
     return x
 
 
-class SlamPipeline:
-    """``SlamPipeline(log, config).run()`` -> :class:`SlamResult`.
+class IncrementalSlam:
+    """The pipeline's loop body, fed scan chunks as they come (the log path and the live path).
+
+    ``IncrementalSlam(config, fcfg, params, first)`` starts with the first scan as keyframe 0 at
+    the origin; :meth:`add` runs one compiled front-end chunk, appends keyframes and, every
+    ``config.optimize_every`` keyframes (or when ``last``), searches loops and solves the graph;
+    :meth:`finish` solves once more, gives every scan its pose from its keyframe and builds the map.
 
     Args:
-        log: a :class:`jaxslam.io.carmen.CarmenLog` (raw or corrected).
         config: :class:`SlamConfig`.
-        relations: optional ``(t1, t2, delta)`` of the Freiburg benchmark for the log.
-        reference: optional (S, 3) reference poses (corrected logs) for the ATE.
-        progress: optional callable ``progress(n_scans_done)``.
+        fcfg: the front end's static configuration (beam count, odometry prior).
+        params: matcher parameters.
+        first: ``(points (N, 2), mask (N,), ranges (N,), odometry (3,))`` of the first scan, host
+            arrays; ``ranges`` (0 or below ``min_range`` = no return) are what the map integrates.
     """
 
-    def __init__(self, log, config: SlamConfig = SlamConfig(), *, relations=None, reference=None,
-                 progress: Callable[[int], None] | None = None, build_map: bool = True):
-        if len(log) < 2:
-            raise ConfigError("a SLAM run needs at least 2 scans")
-        self.log, self.config = log, config
-        self.relations, self.reference, self.progress = relations, reference, progress
-        self.build_map = build_map
-        self.params = CorrelativeParams.default(jnp.float64)
+    def __init__(self, config: SlamConfig, fcfg: frontend.FrontEndConfig, params, first):
+        self.config, self.fcfg, self.params = config, fcfg, params
+        pts, mask, ranges, odo = (np.asarray(v) for v in first)
+        x0 = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
+        self.state = _init(fcfg, params, x0)
+        self.fe_poses, self.is_key = [np.zeros((1, 3))], [np.ones(1, bool)]
+        self.key_points, self.key_mask, self.key_ranges = [pts[None]], [mask[None]], [ranges[None]]
+        self.estimates = np.zeros((1, 3))  # optimised keyframe poses so far
+        self.loops: list = []
+        self.tried = 0
+        self.last_opt = 0
+        self.scans = 1
 
-    # -- named steps -------------------------------------------------------------------------
-    def _inputs(self):
-        r = self.log.ranges
-        mask = (r > self.config.min_range) & (r < self.config.max_range)
-        pts = np.stack([r * np.cos(self.log.angles), r * np.sin(self.log.angles)], -1)
-        pts = np.where(mask[..., None], pts, 0.0)
-        odo = self.log.odom if self.config.odometry == "wheel" else np.zeros_like(self.log.odom)
-        return pts, mask, odo
+    def add(self, x: frontend.FrontEndInputs, k: int, rows, last: bool = False) -> np.ndarray:
+        """Run the front end on chunk ``x`` (device arrays, padded) of which the first ``k`` scans
+        are real; ``rows`` = host ``(points, mask, ranges)`` of those ``k`` scans. Returns their
+        front-end poses (k, 3)."""
+        cfg = self.config
+        self.state, info = _run_chunk(self.state, x, self.params, self.fcfg)
+        p, kf = np.asarray(info.pose)[:k], np.asarray(info.keyframe)[:k]
+        self.fe_poses.append(p)
+        self.is_key.append(kf)
+        for store, v in zip((self.key_points, self.key_mask, self.key_ranges), rows, strict=True):
+            store.append(np.asarray(v)[:k][kf])
+        self.scans += k
+        kf_fe = self.keyframe_frontend_poses()
+        # keyframes added since the last solve follow the front end from the last estimate
+        est = self.estimates
+        new = _compose(est[-1], _between(kf_fe[len(est) - 1], kf_fe[len(est):]))
+        self.estimates = np.concatenate([est, new.reshape(-1, 3)])
+        if cfg.loops == "search" and (len(self.estimates) - self.last_opt >= cfg.optimize_every or last):
+            self.search()
+        return p
 
-    def _frontend_config(self):
-        fc = self.config.frontend
-        return frontend.FrontEndConfig(
-            matcher=fc.matcher, beams=self.log.ranges.shape[1], keyframes=fc.keyframes,
-            key_distance=fc.key_distance, key_angle=fc.key_angle,
-            use_odometry=self.config.odometry == "wheel",
-        )
+    def keyframe_index(self) -> np.ndarray:
+        return np.flatnonzero(np.concatenate(self.is_key))
 
-    def _graph(self, kf_fe, loops):
+    def keyframe_frontend_poses(self) -> np.ndarray:
+        return np.concatenate(self.fe_poses)[self.keyframe_index()]
+
+    @property
+    def pending_keyframes(self) -> int:
+        """Keyframes added since the last loop search."""
+        return len(self.estimates) - self.last_opt
+
+    def search(self) -> None:
+        """Loop search for the keyframes since the last search; solve when one is found."""
+        kf_fe = self.keyframe_frontend_poses()
+        queries = np.arange(self.last_opt, len(self.estimates))
+        pairs = loop_candidates(self.estimates, queries, self.config.loop)
+        found, n = [], 0
+        if pairs:
+            kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
+            found, n = match_candidates(pairs, self.estimates, kp, km, self.params, self.config.loop)
+        self.loops += found
+        self.tried += n
+        if found:
+            self.estimates = self._solve(self.estimates, kf_fe, self.loops)
+        self.last_opt = len(self.estimates)
+
+    def _solve(self, init, kf_fe, loops):
         from jaxslam.posegraph import SolverConfig, from_arrays, optimize, poses_to_array
 
+        if len(loops) == 0:
+            return init
         K = kf_fe.shape[0]
         oi, oj = np.arange(K - 1), np.arange(1, K)
         om = _between(kf_fe[:-1], kf_fe[1:])
@@ -208,100 +257,122 @@ class SlamPipeline:
         meas = np.concatenate([om, lm])
         info = np.concatenate([np.repeat(info_o[None], len(oi), 0), np.repeat(info_l[None], len(li), 0)])
         robust = np.concatenate([np.zeros(len(oi), bool), np.ones(len(li), bool)])
-        return (ei, ej, meas, info, robust), (from_arrays, optimize, SolverConfig, poses_to_array)
-
-    def _solve(self, init, kf_fe, loops):
-        (ei, ej, meas, info, robust), (from_arrays, optimize, SolverConfig, poses_to_array) = self._graph(kf_fe, loops)
-        if len(loops) == 0:
-            return init
         g = from_arrays(poses=init, edge_i=ei, edge_j=ej, edge_meas=meas, edge_info=info, robust_mask=robust)
         res = optimize(g, SolverConfig(kernel=self.config.kernel, kernel_k=self.config.kernel_k),
                        backend=self.config.backend)
         return poses_to_array(res.values.poses)[: init.shape[0]]
 
-    def run(self) -> SlamResult:
-        t0 = time.perf_counter()
-        cfg = self.config
-        fcfg = self._frontend_config()
-        pts, mask, odo = self._inputs()
-        S, N = mask.shape
-        X = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
-        state = frontend.init(fcfg, self.params, jax.tree.map(lambda a: a[0], X))
-        params = self.params
-        C = cfg.chunk
-        fe_poses, is_key = [np.zeros((1, 3))], [np.ones(1, bool)]
-        estimates = np.zeros((1, 3))  # optimised keyframe poses so far
-        loops: list = []
-        tried = 0
-        last_opt = 0
-        compile_s = 0.0
-        for a in range(1, S, C):
-            x = _chunk(X, a, C)
-            k = min(C, S - a)
-            tc = time.perf_counter()
-            state, info = _run_chunk(state, x, params, fcfg)
-            p, kf = np.asarray(info.pose)[:k], np.asarray(info.keyframe)[:k]
-            if a == 1:
-                compile_s = max(time.perf_counter() - tc, 0.0)
-            fe_poses.append(p)
-            is_key.append(kf)
-            self._key_scan_index = np.flatnonzero(np.concatenate(is_key))
-            kf_fe = np.concatenate(fe_poses)[self._key_scan_index]
-            # keyframes added since the last solve follow the front end from the last estimate
-            new = _compose(estimates[-1], _between(kf_fe[len(estimates) - 1], kf_fe[len(estimates):]))
-            estimates = np.concatenate([estimates, new.reshape(-1, 3)])
-            last = a + k >= S
-            if cfg.loops == "search" and (len(estimates) - last_opt >= cfg.optimize_every or last):
-                found, n = self._loops(estimates, kf_fe, np.arange(last_opt, len(estimates)), pts, mask)
-                loops += found
-                tried += n
-                if found:
-                    estimates = self._solve(estimates, kf_fe, loops)
-                last_opt = len(estimates)
-            if self.progress is not None:
-                self.progress(k)
-        fe = np.concatenate(fe_poses)
-        key = np.flatnonzero(np.concatenate(is_key))
+    def finish(self, timestamps, angles, *, build_map: bool = True, origin=None, interrupted=False,
+               t0: float | None = None, compile_s: float = 0.0) -> SlamResult:
+        """Final solve, every scan's pose from its keyframe, the map; ``origin`` (x, y, theta) is
+        where the first scan sits (default: the origin), ``angles`` (N,) the beams' bearings."""
+        fe = np.concatenate(self.fe_poses)
+        key = self.keyframe_index()
         kf_fe = fe[key]
-        if loops:
-            estimates = self._solve(estimates, kf_fe, loops)
+        estimates = self._solve(self.estimates, kf_fe, self.loops) if self.loops else self.estimates
+        S = fe.shape[0]
         owner = np.searchsorted(key, np.arange(S), side="right") - 1
         poses = _compose(estimates[owner], _between(kf_fe[owner], fe))
-        grid = self._map(estimates, key) if self.build_map else None
-        elapsed = time.perf_counter() - t0
-        stamps = self.log.timestamps
-        loop_edges = np.array([(c, q) for q, c, _, _ in loops], int).reshape(-1, 2)
-        result = SlamResult(
+        if origin is not None:
+            o = np.asarray(origin, np.float64).reshape(3)
+            poses, fe, estimates = (_compose(o, v) for v in (poses, fe, estimates))
+        grid = self._map(estimates, np.concatenate(self.key_ranges), angles) if build_map else None
+        stamps = np.asarray(timestamps)[:S]
+        loops = self.loops
+        return SlamResult(
             poses=poses, frontend_poses=fe, timestamps=stamps, keyframes=key, keyframe_poses=estimates,
             odometry_edges=np.stack([np.arange(len(key) - 1), np.arange(1, len(key))], -1),
             odometry_measurements=_between(kf_fe[:-1], kf_fe[1:]),
-            loop_edges=loop_edges, loop_measurements=np.array([m for _, _, m, _ in loops]).reshape(-1, 3),
-            loop_scores=np.array([s for *_, s in loops]), loops_tried=tried, grid=grid,
-            time_s=elapsed, compile_s=compile_s,
-            log_duration_s=float(np.max(stamps) - np.min(stamps)),
+            loop_edges=np.array([(c, q) for q, c, _, _ in loops], int).reshape(-1, 2),
+            loop_measurements=np.array([m for _, _, m, _ in loops]).reshape(-1, 3),
+            loop_scores=np.array([s for *_, s in loops]), loops_tried=self.tried, grid=grid,
+            time_s=time.perf_counter() - t0 if t0 is not None else 0.0, compile_s=compile_s,
+            log_duration_s=float(np.max(stamps) - np.min(stamps)), interrupted=interrupted,
         )
-        result.metrics = self._metrics(result)
-        return result
 
-    def _loops(self, estimates, kf_fe, queries, pts, mask):
-        key_idx = self._key_scan_index
-        pairs = loop_candidates(estimates, queries, self.config.loop)
-        if not pairs:
-            return [], 0
-        kp, km = pts[key_idx[: len(estimates)]], mask[key_idx[: len(estimates)]]
-        return match_candidates(pairs, estimates, kp, km, self.params, self.config.loop)
-
-    def _map(self, estimates, key):
+    def _map(self, estimates, ranges, angles):
         from jaxslam.mapping.occupancy import OccupancyConfig, grid_bounds, occupancy_grid
 
         res, rng = self.config.map_resolution, self.config.map_range
         origin, w, h = grid_bounds(estimates, None, res, margin=rng)
         cfg = OccupancyConfig(resolution=res, width=w, height=h, max_range=rng)
-        r = self.log.ranges[key]
-        valid = r > self.config.min_range
+        valid = ranges > self.config.min_range
         f = jax.jit(occupancy_grid, static_argnames="config")
-        return f(jnp.asarray(estimates), jnp.asarray(np.minimum(r, 1e3)), jnp.asarray(self.log.angles),
+        return f(jnp.asarray(estimates), jnp.asarray(np.minimum(ranges, 1e3)), jnp.asarray(angles),
                  jnp.asarray(valid), jnp.asarray(origin), cfg)
+
+
+def frontend_config(config: SlamConfig, beams: int) -> frontend.FrontEndConfig:
+    """The front end's static configuration for scans of ``beams`` beams."""
+    fc = config.frontend
+    return frontend.FrontEndConfig(
+        matcher=fc.matcher, beams=beams, keyframes=fc.keyframes, key_distance=fc.key_distance,
+        key_angle=fc.key_angle, use_odometry=config.odometry == "wheel",
+    )
+
+
+class SlamPipeline:
+    """``SlamPipeline(log, config).run()`` -> :class:`SlamResult`.
+
+    Args:
+        log: a :class:`jaxslam.io.carmen.CarmenLog` (raw or corrected).
+        config: :class:`SlamConfig`.
+        relations: optional ``(t1, t2, delta)`` of the Freiburg benchmark for the log.
+        reference: optional (S, 3) reference poses (corrected logs) for the ATE.
+        progress: optional callable ``progress(n_scans_done)``.
+        should_stop: optional callable asked after every chunk; when it returns True the run
+            ends there (loops found so far are solved, the map is built from the keyframes so far)
+            and the result has ``interrupted=True``.
+    """
+
+    def __init__(self, log, config: SlamConfig = SlamConfig(), *, relations=None, reference=None,
+                 progress: Callable[[int], None] | None = None, build_map: bool = True,
+                 should_stop: Callable[[], bool] | None = None):
+        if len(log) < 2:
+            raise ConfigError("a SLAM run needs at least 2 scans")
+        self.log, self.config = log, config
+        self.relations, self.reference, self.progress = relations, reference, progress
+        self.build_map = build_map
+        self.should_stop = should_stop
+        self.params = CorrelativeParams.default(jnp.float64)
+
+    # -- named steps -------------------------------------------------------------------------
+    def _inputs(self):
+        r = self.log.ranges
+        mask = (r > self.config.min_range) & (r < self.config.max_range)
+        pts = np.stack([r * np.cos(self.log.angles), r * np.sin(self.log.angles)], -1)
+        pts = np.where(mask[..., None], pts, 0.0)
+        odo = self.log.odom if self.config.odometry == "wheel" else np.zeros_like(self.log.odom)
+        return pts, mask, odo
+
+    def run(self) -> SlamResult:
+        t0 = time.perf_counter()
+        cfg = self.config
+        fcfg = frontend_config(cfg, self.log.ranges.shape[1])
+        pts, mask, odo = self._inputs()
+        ranges = self.log.ranges
+        S = mask.shape[0]
+        X = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
+        core = IncrementalSlam(cfg, fcfg, self.params, (pts[0], mask[0], ranges[0], odo[0]))
+        C = cfg.chunk
+        compile_s = 0.0
+        interrupted = False
+        for a in range(1, S, C):
+            k = min(C, S - a)
+            tc = time.perf_counter()
+            last = a + k >= S
+            core.add(_chunk(X, a, C), k, (pts[a : a + k], mask[a : a + k], ranges[a : a + k]), last=last)
+            if a == 1:
+                compile_s = max(time.perf_counter() - tc, 0.0)
+            if self.progress is not None:
+                self.progress(k)
+            if not last and self.should_stop is not None and self.should_stop():
+                interrupted = True
+                break
+        result = core.finish(self.log.timestamps, self.log.angles, build_map=self.build_map,
+                             interrupted=interrupted, t0=t0, compile_s=compile_s)
+        result.metrics = self._metrics(result)
+        return result
 
     def _metrics(self, r: SlamResult) -> dict:
         m = {}
@@ -310,7 +381,7 @@ class SlamPipeline:
             span = (t1 >= r.timestamps.min()) & (t2 <= r.timestamps.max())
             if span.any():
                 m.update(relations_error(r.timestamps, r.poses, t1[span], t2[span], delta[span]).summary())
-                w = relations_error(r.timestamps, self.log.odom, t1[span], t2[span], delta[span])
+                w = relations_error(r.timestamps, self.log.odom[: len(r.poses)], t1[span], t2[span], delta[span])
                 m["wheel_relations_trans_m"] = w.translation_mean
                 m["wheel_relations_rot_deg"] = w.rotation_mean
         if self.reference is not None:

@@ -16,9 +16,12 @@ def save_figure(fig, path, dpi: int = 110, *, tight_layout: bool = True, bbox_in
 
     import matplotlib.pyplot as plt
 
+    from jaxslam.io.atomic import atomic_path
+
     if tight_layout:
         fig.tight_layout()
     path = Path(path)
-    fig.savefig(path, dpi=dpi, bbox_inches=bbox_inches)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi, bbox_inches=bbox_inches)
     plt.close(fig)
     return path

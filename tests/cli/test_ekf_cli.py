@@ -81,13 +81,12 @@ def test_demo_writes_pictures_and_summary(tmp_path, bar_log):
 
 
 def test_groups_pad_and_cover_every_key():
-    keys = np.arange(70)[:, None] * np.ones((1, 2))
-    groups = cli_ekf._groups(keys, 32)
-    assert [len(g) for g in groups] == [24, 24, 24]  # equal: one compiled program
-    np.testing.assert_array_equal(np.concatenate(groups)[:70], keys)
-    np.testing.assert_array_equal(np.concatenate(groups)[70:], keys[[-1, -1]])
-    assert [len(g) for g in cli_ekf._groups(keys[:8], 32)] == [8]
-    assert [len(g) for g in cli_ekf._groups(keys[:64], 32)] == [32, 32]
+    from jaxslam.pipelines.ekf_slam import monte_carlo_groups
+
+    assert monte_carlo_groups(70, 32) == (3, 24)  # equal: one compiled program
+    assert 3 * 24 >= 70 > 2 * 24
+    assert monte_carlo_groups(8, 32) == (1, 8)
+    assert monte_carlo_groups(64, 32) == (2, 32)
 
 
 def test_ekf_utias(tmp_path, data_file, bar_log):

@@ -232,3 +232,41 @@ def test_record_at_one_percent_faults_has_no_impossible_angle(tmp_path):
         s["rejected_angle_range"] + s["rejected_quality_distance"] + s["rejected_angle_sequence"]
     )
     assert int(z["rejected_nodes"]) == s["rejected"]
+
+
+def test_record_ctrl_c_in_a_subprocess_keeps_the_scans(tmp_path):
+    """``jaxslam lidar record`` as its own process, at the device's rate, sent a real SIGINT once
+    scans flow: it stops after the revolution in progress, writes the recording and the summary
+    (``interrupted: true``) and exits 0."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    e = RPLidarEmulator(seed=5, realtime=True)
+    e.start()
+    try:
+        rec = tmp_path / "rec.npz"
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "jaxslam.cli.main", "lidar", "record", "--port", e.port,
+             "--scans", "1000", "--out", str(rec)],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+        )
+        deadline = time.monotonic() + 120
+        while e.log.packets < 3 * 360 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.1)  # scans flow once the recorder is inside its loop (handler installed)
+        assert e.log.packets >= 3 * 360, proc.communicate(timeout=5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        e.stop()
+    assert proc.returncode == 0, err[-2000:]
+    assert "interrupted" in err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] is True and s["complete"] is False and s["error"] is None
+    with np.load(rec, allow_pickle=False) as z:
+        n = z["range_m"].shape[0]
+        assert 2 <= n < 1000 and n == s["scans"]
+        assert np.all(np.abs(z["count"] - 360) <= 20)  # whole revolutions only

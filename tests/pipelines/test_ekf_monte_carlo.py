@@ -113,9 +113,15 @@ def test_streams_give_the_same_runs():
     one = monte_carlo(key, 5, p, sc, batch_size=2, streams=1)
     two = monte_carlo(key, 5, p, sc, batch_size=2, streams=2)
     traced = jax.jit(lambda k: monte_carlo(k, 5, p, sc, batch_size=2, streams=2).nis)(key)
+    reports = []
+    grouped = monte_carlo(key, 5, p, sc, batch_size=2, streams=2, callback=lambda d, n: reports.append((d, n)))
     assert two.nees.shape == (5, 25)
-    for a, b in zip(jax.tree.leaves(one), jax.tree.leaves(two), strict=True):
+    for a, b, c in zip(jax.tree.leaves(one), jax.tree.leaves(two), jax.tree.leaves(grouped), strict=True):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(np.asarray(c), np.asarray(a), rtol=1e-12, atol=1e-12)
+    # compiled first, then three groups of 2 (the last padded): every run counted once, in order
+    assert reports[0] == (0, 5) and [d for d, _ in reports[1:]] == sorted(d for d, _ in reports[1:])
+    assert len(reports) == 4 and reports[-1] == (5, 5)
     np.testing.assert_allclose(np.asarray(traced), np.asarray(one.nis), rtol=1e-12, atol=1e-12)
     # the runs differ from one another (a part returned twice would not)
     assert len({float(v) for v in np.asarray(two.landmark_rmse)}) == 5

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import numpy as np
 import pytest
@@ -23,9 +25,14 @@ def intel(data_file):
     return log, (rel.t1, rel.t2, rel.delta)
 
 
-def test_intel_prefix_relations_error(intel):
+@pytest.fixture(scope="module")
+def intel_run(intel):
     log, rel = intel
-    res = run_slam(log, SlamConfig(), relations=rel, build_map=False)
+    return run_slam(log, SlamConfig(), relations=rel, build_map=False)
+
+
+def test_intel_prefix_relations_error(intel_run):
+    res = intel_run
     s = res.summary()
     assert s["scans"] == PREFIX and s["relations_used"] > 80
     assert s["relations_trans_m"] < 0.05
@@ -40,3 +47,28 @@ def test_config_errors():
         SlamConfig(odometry="imu")
     with pytest.raises(ConfigError):
         SlamConfig(backend="ceres")
+
+
+def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctrl_c_at_update):
+    """``jaxslam slam LOG`` interrupted by a SIGINT after its first chunk: it stops at that chunk,
+    solves and maps what it has and writes every output, marked ``interrupted``."""
+    from jaxslam.cli.main import main
+    from jaxslam.io.mapserver import read_map
+    from jaxslam.pipelines.slam import SlamConfig
+
+    ctrl_c_at_update(4)  # update 1 is the CLI's own (scan 0); 2-4 are the first three chunks
+    done = 1 + 3 * SlamConfig().chunk
+    log_f = data_file("lidar", "radish", "intel.clf.bz2")
+    assert main(["slam", str(log_f), "--max-scans", str(PREFIX), "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] is True and s["scans"] == done < PREFIX
+    rows = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
+    assert rows.shape == (done, 5) and np.all(np.isfinite(rows))
+    # the same scans of the uninterrupted run: the cut changes nothing before it but the last
+    # solve (a few cm where a loop was closed)
+    assert np.max(np.abs(rows[:, 2:4] - intel_run.poses[:done, :2])) < 0.1
+    m = read_map(tmp_path / "map.yaml")
+    assert s["keyframes"] > 3 and (m.data == 100).sum() > 300 and (m.data == 0).sum() > 3000
+    for f in ("trajectory.tum", "graph.g2o", "map.pgm", "map.png"):
+        assert (tmp_path / f).stat().st_size > 0
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left

@@ -37,7 +37,18 @@ def gtsam_reference(data_file):
 def test_pgo_cli(data_file, tmp_path, backend, gtsam_reference):
     path = data_file("posegraph", "gtsam", "w100.graph")
     out = tmp_path / backend
-    args = ["pgo", str(path), "--backend", backend, "--robust", "cauchy", "--out", str(out)]
+    args = [
+        "pgo",
+        str(path),
+        "--backend",
+        backend,
+        "--robust",
+        "cauchy",
+        "--tolerance",
+        "tight",
+        "--out",
+        str(out),
+    ]
     assert main(args) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["backend"] == backend and s["nodes"] == 100 and s["edges"] == 300
@@ -57,6 +68,26 @@ def test_pgo_cli(data_file, tmp_path, backend, gtsam_reference):
     assert s["time_s"] == s["solve_s"] > 0 and s["prepare_s"] > 0 and s["load_s"] > 0
     assert s["total_s"] == pytest.approx(s["load_s"] + s["prepare_s"] + s["solve_s"])
     assert s["prepare"] == ("jit compilation" if backend == "jax" else "conversion to GTSAM")
+
+
+@pytest.mark.parametrize("backend", ["jax", "gtsam"])
+def test_pgo_cli_default_stops_as_gtsam_does(data_file, tmp_path, backend):
+    """The default stopping rule is GTSAM's default one: on the same graph our solve and GTSAM
+    run as its documentation shows (default LevenbergMarquardtParams) end at the same error, in
+    about as many iterations, and both report convergence with exit status 0."""
+    path = data_file("posegraph", "gtsam", "w100.graph")
+    fg, vals = gtsam.load2D(str(path))
+    params = gtsam.LevenbergMarquardtParams()  # relative and absolute error tolerance 1e-5
+    opt = gtsam.LevenbergMarquardtOptimizer(fg, vals, params)
+    ref = fg.error(opt.optimize())
+    out = tmp_path / backend
+    assert main(["pgo", str(path), "--backend", backend, "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["result"] == "converged" and s["tolerance"]["rule"] == "gtsam"
+    assert s["tolerance"]["rel_tol"] == params.getRelativeErrorTol() == 1e-5
+    assert s["tolerance"]["abs_tol"] == params.getAbsoluteErrorTol() == 1e-5
+    assert s["final_error"] == pytest.approx(ref, rel=1e-4)
+    assert abs(s["iterations"] - opt.iterations()) <= 2
 
 
 def test_pgo_cli_errors(tmp_path):

@@ -218,27 +218,32 @@ def _random_graph(dim, rng, n=5):
 def test_analytic_jacobians_match_finite_differences(dim):
     rng = np.random.default_rng(dim)
     G, d, X, Z, U = _random_graph(dim, rng)
+
+    # compiled once for the four edges (eager dispatch of the group operations is slow)
+    @jax.jit
+    def f(z, Xi, Xj, Zk, Uk):
+        return F.between_residual(Xi @ G.exp(z[:d]), Xj @ G.exp(z[d:]), Zk, Uk)
+
+    @jax.jit
+    def fp(z, Xi, Zk, Uk):
+        return F.prior_residual(Xi @ G.exp(z), Zk, Uk)
+
+    analytic = jax.jit(F._between_analytic)
+    prior_analytic = jax.jit(F._prior_analytic)
+    jac = jax.jit(jax.jacfwd(f))
+    h = 1e-6
     for k in range(4):
         Xi = jax.tree_util.tree_map(lambda a, k=k: a[k], X)
         Xj = jax.tree_util.tree_map(lambda a, k=k: a[k + 1], X)
         Zk = jax.tree_util.tree_map(lambda a, k=k: a[k], Z)
-        r, J = F._between_analytic(Xi, Xj, Zk, U[k])
-
-        def f(z, Xi=Xi, Xj=Xj, Zk=Zk, Uk=U[k]):
-            return F.between_residual(Xi @ G.exp(z[:d]), Xj @ G.exp(z[d:]), Zk, Uk)
-
-        h = 1e-6
-        fd = np.stack([(f(h * e) - f(-h * e)) / (2 * h) for e in np.eye(2 * d)], axis=-1)
-        np.testing.assert_allclose(np.asarray(J), fd, rtol=1e-6, atol=1e-6)
-        np.testing.assert_allclose(
-            np.asarray(J), np.asarray(jax.jacfwd(f)(jnp.zeros(2 * d))), atol=1e-9
+        r, J = analytic(Xi, Xj, Zk, U[k])
+        fd = np.stack(
+            [(f(h * e, Xi, Xj, Zk, U[k]) - f(-h * e, Xi, Xj, Zk, U[k])) / (2 * h) for e in np.eye(2 * d)], axis=-1
         )
-        rp, Jp = F._prior_analytic(Xi, Zk, U[k])
-
-        def fp(z, Xi=Xi, Zk=Zk, Uk=U[k]):
-            return F.prior_residual(Xi @ G.exp(z), Zk, Uk)
-
-        fdp = np.stack([(fp(h * e) - fp(-h * e)) / (2 * h) for e in np.eye(d)], axis=-1)
+        np.testing.assert_allclose(np.asarray(J), fd, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(np.asarray(J), np.asarray(jac(jnp.zeros(2 * d), Xi, Xj, Zk, U[k])), atol=1e-9)
+        rp, Jp = prior_analytic(Xi, Zk, U[k])
+        fdp = np.stack([(fp(h * e, Xi, Zk, U[k]) - fp(-h * e, Xi, Zk, U[k])) / (2 * h) for e in np.eye(d)], axis=-1)
         np.testing.assert_allclose(np.asarray(Jp), fdp, rtol=1e-6, atol=1e-6)
 
 

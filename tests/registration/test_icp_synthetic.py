@@ -263,14 +263,14 @@ def test_fused_band_normal_equations_equal_numpy():
     tg = prepare_target(Cloud(jnp.asarray(tgt), jnp.asarray(mask)), cfg)
     assert isinstance(tg, PreparedTarget)
     params = _default_params(cfg, jnp.float64)
+    sums_at = jax.jit(lambda s, T: _band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1])
+    match = jax.jit(lambda p: band_match(tg.index, p, jnp.asarray(mask), cfg.search))
     for T in (jaxlie.SE2.identity(), jaxlie.SE2.from_xy_theta(0.1, -0.03, 0.02)):
-        sums = jax.jit(lambda s, T=T: _band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1])(
-            jnp.asarray(src)
-        )
+        sums = sums_at(jnp.asarray(src), T)  # one compilation for both poses
         H = np.asarray(_sym_matrix([(a, b) for a in range(3) for b in range(a, 3)], sums, 3))
         g = np.asarray(jnp.stack(sums[6:9]))
         p = np.asarray(T.apply(jnp.asarray(src)))
-        j, d2, _, _ = band_match(tg.index, jnp.asarray(p), jnp.asarray(mask), cfg.search)
+        j, d2, _, _ = match(jnp.asarray(p))
         j, d2 = np.asarray(j), np.asarray(d2)
         n = np.asarray(tg.normals)[j]
         q = tgt[j]

@@ -223,3 +223,20 @@ def test_eval_cli_quick(trained, tmp_path):
     assert (
         main(["pcrnet", "eval", "--checkpoint", str(tmp_path / "bad.npz"), "--out", str(out)]) == 2
     )
+
+
+def test_train_cli_ctrl_c_saves_the_weights_reached(tmp_path, ctrl_c_at_update):
+    """A SIGINT at step 3 of 200: training stops there and the checkpoint, loss curve and summary
+    of those 3 steps are written; the checkpoint loads and has the network's shapes."""
+    from jaxslam.cli.main import main
+
+    ctrl_c_at_update(3)
+    argv = ["pcrnet", "train", "--width", "tiny", "--steps", "200", "--points", "32", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] is True and s["steps"] == 3
+    assert s["held_out_eval_steps"] == [0, 3]
+    params, model, meta = load_checkpoint(tmp_path / "checkpoint.npz")
+    assert model == pcrnet_config("tiny") and meta["steps"] == 3
+    assert all(np.all(np.isfinite(np.asarray(a))) for a in jax.tree.leaves(params))
+    assert (tmp_path / "loss_curve.png").stat().st_size > 1000

@@ -17,7 +17,7 @@ import pytest
 from jaxslam.cli.main import main
 from jaxslam.geometry import between_xytheta
 from jaxslam.io.carmen import read_carmen, scans_to_points
-from jaxslam.io.trajectory import read_kitti
+from jaxslam.io.trajectory import read_kitti, read_tum
 from jaxslam.registration import Cloud, icp_batch, scan_config
 
 TR = np.array(
@@ -239,3 +239,16 @@ def test_cli_errors(tmp_path):
     bad.write_text("1 2 3\n")
     assert main(["icp", str(bad), str(bad), "--out", str(tmp_path / "o")]) == 2
     assert main(["odometry", str(tmp_path / "missing.log"), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_odometry_cli_ctrl_c_writes_what_was_done(data_file, tmp_path, ctrl_c_at_update):
+    """A SIGINT after the first chunk: the run stops there and writes its 125 poses, exit 0."""
+    log_f = data_file("lidar", "carmen2d", "freiburg-079-corrected.log.gz")
+    ctrl_c_at_update(1)
+    argv = ["odometry", str(log_f), "--max-scans", "500", "--chunk", "125", "--out", str(tmp_path)]
+    assert main(argv) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] is True and s["scans"] == 125
+    t, _ = read_tum(tmp_path / "trajectory.tum")
+    assert len(t) == 125
+    assert (tmp_path / "trajectory.png").stat().st_size > 1000

@@ -388,7 +388,8 @@ def test_gate_drops_detection_terms_beyond_it(vo_ma):
     S = np.asarray(p.H @ P @ p.H.T + p.R)  # 200 m^2 per axis
     Z = jnp.asarray([[10.0, -5.0], [60.0, 40.0]])  # Mahalanobis 0.79 and 5.10
     cfg = PHDConfig(gate=5.0, prune_threshold=0.0, merge_threshold=0.0, max_merged_weight=1.0)
-    post, loglik, _, _ = gmphd.update(mix, Z, jnp.asarray([True, True]), p, cfg)
+    update = jax.jit(gmphd.update, static_argnums=4)  # compiled: eager dispatch of its loops is slow
+    post, loglik, _, _ = update(mix, Z, jnp.asarray([True, True]), p, cfg)
     kappa = float(p.clutter_rate / p.clutter_area)
     pd = float(p.p_detect)
 
@@ -400,7 +401,7 @@ def test_gate_drops_detection_terms_beyond_it(vo_ma):
     np.testing.assert_allclose(w, [w_in, 0.8 * (1 - pd)], rtol=1e-12)  # no term for Z[1]
     ll = -float(p.clutter_rate) - pd * 0.8 + np.log(kappa + pd * 0.8 * q(np.asarray(Z[0])))
     np.testing.assert_allclose(float(loglik), ll + np.log(kappa), rtol=1e-12)
-    ungated, _, _, _ = gmphd.update(
+    ungated, _, _, _ = update(
         mix,
         Z,
         jnp.asarray([True, True]),

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.errors import CheckpointError, ConfigError
+from jaxslam.io.atomic import atomic_path
 from jaxslam.registration.learned._model import Dense, PCRNetConfig, PCRNetParams
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "Checkpoint", "save_checkpoint", "load_checkpoint"]
@@ -62,7 +63,7 @@ def save_checkpoint(
             arrays[f"{part}/{i}/weight"] = np.asarray(layer.weight)
             arrays[f"{part}/{i}/bias"] = np.asarray(layer.bias)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "wb") as f:  # a file object: np.savez would append ".npz" to a bare name
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a bare name
         np.savez(f, **arrays)
     return path
 

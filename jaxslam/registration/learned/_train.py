@@ -100,6 +100,8 @@ class TrainResult(NamedTuple):
         eval_steps: steps at which the held-out rotation error was measured (0 = before training).
         eval_rotation_errors_deg: mean held-out rotation error (iterative PCRNet) at those steps.
         seconds: wall time of the loop (including compilation).
+        interrupted: training stopped early on request (``should_stop``); ``losses`` has the
+            steps done.
     """
 
     params: PCRNetParams
@@ -107,11 +109,13 @@ class TrainResult(NamedTuple):
     eval_steps: np.ndarray
     eval_rotation_errors_deg: np.ndarray
     seconds: float
+    interrupted: bool = False
 
     def summary(self) -> dict:
         """Figures of the run: first/last loss, held-out rotation error before and after."""
         tail = self.losses[-max(1, len(self.losses) // 10) :]
         return {
+            "interrupted": bool(self.interrupted),
             "steps": int(len(self.losses)),
             "first_loss": float(self.losses[0]),
             "final_loss_mean_last_10pct": float(np.mean(tail)),
@@ -181,6 +185,7 @@ def train(
     params: PCRNetParams | None = None,
     callback: Callable[[int, float], None] | None = None,
     dtype=np.float32,
+    should_stop: Callable[[], bool] | None = None,
 ) -> TrainResult:
     """Train PCRNet on procedural pairs; ``callback(step, loss)`` is called after every step.
 
@@ -192,6 +197,8 @@ def train(
         params: weights to start from (fresh ones from ``key`` when None).
         callback: progress hook (host side), e.g. a progress bar's update.
         dtype: float dtype of weights and data.
+        should_stop: asked after every step; when it returns True training ends there (the
+            held-out error is measured on the weights reached) with ``interrupted=True``.
     """
     import time
 
@@ -217,6 +224,8 @@ def train(
     t0 = time.perf_counter()
     losses = np.zeros(config.steps)
     eval_steps, eval_errs = [0], [float(held_out_error(params))]
+    done = 0
+    interrupted = False
     for i in range(config.steps):
         pairs = make_pairs((seed, TRAIN_STREAM, i), config.batch_size, config.pairs, dtype)
         params, opt_state, loss = step(params, opt_state, pairs)
@@ -228,6 +237,13 @@ def train(
             if done != eval_steps[-1]:
                 eval_steps.append(done)
                 eval_errs.append(float(held_out_error(params)))
+        if done < config.steps and should_stop is not None and should_stop():
+            interrupted = True
+            if done != eval_steps[-1]:
+                eval_steps.append(done)
+                eval_errs.append(float(held_out_error(params)))
+            break
     return TrainResult(
-        params, losses, np.asarray(eval_steps), np.asarray(eval_errs), time.perf_counter() - t0
+        params, losses[:done], np.asarray(eval_steps), np.asarray(eval_errs), time.perf_counter() - t0,
+        interrupted,
     )

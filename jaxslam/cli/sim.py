@@ -1,0 +1,87 @@
+"""``jaxslam sim world``: generate a rooms-and-corridors occupancy world (map_server PGM + YAML).
+
+Arguments are checked before anything heavy is imported; the generator needs no JAX.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sim", help="simulated worlds for the 2D LiDAR simulator")
+    sub = p.add_subparsers(dest="sim_command", metavar="ACTION")
+    w = sub.add_parser("world", help="generate a rooms-and-corridors world (PGM + YAML)")
+    w.add_argument("--seed", type=int, required=True)
+    w.add_argument("--out", required=True, help="folder: world.pgm, world.yaml, world.png, ...")
+    w.add_argument("--width", type=float, default=16.0, help="metres")
+    w.add_argument("--height", type=float, default=12.0, help="metres")
+    w.add_argument("--resolution", type=float, default=0.05, help="metres per cell")
+    w.add_argument("--people", type=int, default=0, help="walkers written to people.json")
+    w.add_argument("--pillars", type=int, default=4)
+    w.set_defaults(func=run_world)
+    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+
+
+def run_world(args: argparse.Namespace) -> int:
+    import time
+
+    from jaxslam.errors import ConfigError
+
+    t0 = time.perf_counter()
+    if not (args.resolution > 0 and args.width > 0 and args.height > 0):
+        raise ConfigError("--width, --height and --resolution must be > 0")
+    if args.people < 0 or args.pillars < 0:
+        raise ConfigError("--people and --pillars must be >= 0")
+    if args.width / args.resolution * args.height / args.resolution > 4e7:
+        raise ConfigError("world larger than 40 million cells: raise --resolution")
+
+    import jaxslam
+    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.io.mapserver import FREE, OCCUPIED, write_map
+    from jaxslam.plot.sim import plot_grid_world
+    from jaxslam.sim.gridworld import free_components, generate_people, generate_world, write_people
+
+    m = generate_world(
+        args.seed,
+        width=args.width,
+        height=args.height,
+        resolution=args.resolution,
+        pillars=args.pillars,
+    )
+    out = prepare_out(args.out)
+    pgm, yml = write_map(out / "world", m.data, m.resolution, m.origin)
+    outputs = {"pgm": str(pgm), "yaml": str(yml)}
+    people = None
+    if args.people:
+        people = generate_people(m, args.people, args.seed)
+        outputs["people"] = str(write_people(out / "people.json", people))
+    outputs["png"] = str(
+        plot_grid_world(m, out / "world.png", people=people, title=f"world seed {args.seed}")
+    )
+    _, n = free_components(m)
+    h, w = m.data.shape
+    write_summary(
+        out,
+        {
+            "command": "sim world",
+            "version": jaxslam.__version__,
+            "inputs": {
+                "seed": args.seed,
+                "width_m": args.width,
+                "height_m": args.height,
+                "resolution": args.resolution,
+                "people": args.people,
+                "pillars": args.pillars,
+            },
+            "outputs": outputs,
+            "cells": [h, w],
+            "free_fraction": float((m.data == FREE).mean()),
+            "occupied_fraction": float((m.data == OCCUPIED).mean()),
+            "free_components": int(n),
+            "time_s": time.perf_counter() - t0,
+        },
+    )
+    return 0
