@@ -87,4 +87,7 @@ def test_summary_jsonable(tmp_path):
     from jaxslam.cli._common import write_summary
 
     p = write_summary(tmp_path, {"a": np.float32(1.5), "b": np.arange(3), "c": float("nan")})
-    assert json.loads(p.read_text()) == {"a": 1.5, "b": [0, 1, 2], "c": None}
+    got = json.loads(p.read_text())
+    peak = got.pop("peak_rss_mb")  # every summary says how much memory the run took
+    assert got == {"a": 1.5, "b": [0, 1, 2], "c": None}
+    assert isinstance(peak, float) and peak > 10
