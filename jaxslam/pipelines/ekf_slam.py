@@ -220,17 +220,30 @@ def _mc_streams(keys, params, scenario, config, batch_size, dtype, streams) -> M
     """
     n = keys.shape[0]
     streams = min(streams, n)
-    part = -(-n // streams)
-    pad = part * streams - n
-    if pad:
-        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
-    parts = [keys[i * part : (i + 1) * part] for i in range(streams)]
+    parts = _equal_parts(keys, streams)
+    part = parts[0].shape[0]
 
     def work(k):
         return jax.block_until_ready(_mc_local(k, params, scenario, config, min(batch_size, part), dtype))
 
     with ThreadPoolExecutor(max_workers=streams) as ex:
         outs = list(ex.map(work, parts))
+    return _joined(outs, n)
+
+
+def _equal_parts(keys, n_parts: int) -> list:
+    """``keys`` split into ``n_parts`` parts of equal length, the last padded with copies of the
+    last key (so that one compiled program runs every part; :func:`_joined` drops the padding)."""
+    n = keys.shape[0]
+    size = -(-n // n_parts)
+    pad = size * n_parts - n
+    if pad:
+        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
+    return [keys[i * size : (i + 1) * size] for i in range(n_parts)]
+
+
+def _joined(outs: list, n: int) -> MonteCarloResult:
+    """The per-part results concatenated run by run, without the padding."""
     return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *outs)
 
 
@@ -245,10 +258,7 @@ def monte_carlo_groups(n_runs: int, batch_size: int = 32) -> tuple[int, int]:
 def _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, callback) -> MonteCarloResult:
     n = keys.shape[0]
     n_groups, g = monte_carlo_groups(n, batch_size)
-    pad = n_groups * g - n
-    if pad:
-        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
-    groups = [keys[i * g : (i + 1) * g] for i in range(n_groups)]
+    groups = _equal_parts(keys, n_groups)
     program = _mc_local.lower(groups[0], params, scenario, config, g, dtype).compile()
     callback(0, n)
     lock, done = threading.Lock(), [0]
@@ -262,7 +272,7 @@ def _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, call
 
     with ThreadPoolExecutor(max_workers=max(1, min(streams, n_groups))) as ex:
         outs = list(ex.map(work, range(n_groups)))
-    return jax.tree.map(lambda *a: jnp.concatenate(a)[:n], *outs)
+    return _joined(outs, n)
 
 
 def nees_band(n_runs: int, dof: int = 3, p: float = 0.95) -> tuple[float, float]:

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 
 from jaxslam._types import Array, Bool, Float, Int, Key
 from jaxslam.errors import ConfigError
+from jaxslam.sim.laser import ray_discs
 from jaxslam.tracking.gmphd import PHDParams, cv_model
 
 __all__ = [
@@ -240,16 +241,12 @@ def laser_params(config: LaserConfig = LaserConfig(), dtype=jnp.float32, meas_ra
 
 
 def _ray_circles(angles, centres, radius, max_range):
-    """Range of each beam to the nearest circle (max_range + 1 where it hits none)."""
-    u = jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)  # (B, 2)
-    b = u @ centres.T  # (B, N)
-    c2 = jnp.sum(centres**2, -1)[None, :] - radius**2
-    disc = b * b - c2
-    ok = (disc >= 0) & (b > 0)
-    t = b - jnp.sqrt(jnp.where(ok, disc, 1.0))
-    t = jnp.where(ok & (t > 0), t, max_range + 1.0)
-    j = jnp.argmin(t, axis=1)
-    return jnp.min(t, axis=1), j, u
+    """Range of each beam from the origin to the nearest circle (max_range + 1 where it hits
+    none), the circle's index and the beam directions: :func:`jaxslam.sim.laser.ray_discs`."""
+    origin = jnp.zeros(2, angles.dtype)
+    t, j = ray_discs(origin, angles, centres, jnp.full(centres.shape[0], radius, centres.dtype))
+    u = jnp.stack([jnp.cos(angles), jnp.sin(angles)], -1)
+    return jnp.where(jnp.isfinite(t), t, max_range + 1.0), j, u
 
 
 def simulate_laser(key: Key, config: LaserConfig = LaserConfig(), dtype=jnp.float32) -> Scenario:
