@@ -1,24 +1,76 @@
-"""``jaxslam demo``: the main job on a built-in simulated world (EKF-SLAM on the cloister)."""
+"""``jaxslam demo``: the robot loop on a generated world (map, trajectory, planned path, people).
+
+The EKF-SLAM demo of earlier versions is ``jaxslam ekf --dataset sim``.
+"""
 
 from __future__ import annotations
+
+import sys
 
 from jaxslam.cli._common import prepare_out, write_summary
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="EKF-SLAM demo on the simulated cloister world (writes PNGs + summary.json)")
-    p.add_argument("--runs", type=int, default=50, help="Monte Carlo runs for the NEES figure")
-    p.add_argument("--seed", type=int, default=0)
+    p = sub.add_parser(
+        "demo",
+        help="robot loop on a generated world: SLAM map, trajectory vs truth, planned path, "
+        "tracked people (demo.png + summary.json)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="world, people, tour and noise seed")
+    p.add_argument("--people", type=int, default=3, help="walking people (0-8)")
+    p.add_argument("--scans", type=int, default=300, help="LiDAR revolutions (5.5 per second)")
+    p.add_argument(
+        "--goal", type=float, nargs=2, metavar=("X", "Y"), default=None,
+        help="goal of the final plan (m, world frame); default: back to the start",
+    )  # fmt: skip
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from jaxslam.cli.ekf import run_sim
+    import jax
 
+    jax.config.update("jax_enable_x64", True)  # an application: the SLAM front end in float64
+    from jaxslam.pipelines.robot import RobotDemoConfig, run_robot_demo
+    from jaxslam.plot.robot import plot_robot_demo
+
+    cfg = RobotDemoConfig(
+        seed=args.seed, people=args.people, scans=args.scans,
+        goal=None if args.goal is None else tuple(args.goal),
+    )  # fmt: skip
     out = prepare_out(args.out)
-    summary = run_sim(out, runs=max(1, args.runs), steps=200, seed=args.seed)
-    summary["pictures"] = ["ekf_map.png", "nees.png"]
+    res = run_robot_demo(cfg, progress=lambda s: print(f"demo: {s}", file=sys.stderr, flush=True))
+    _write_files(out, res)
+    png = plot_robot_demo(res, out / "demo.png")
+    summary = {**res.summary(), "pictures": [png.name, "map.png", "loops.png"]}
     write_summary(out, summary)
-    print(f"wrote {out / 'ekf_map.png'} and {out / 'nees.png'}")
+    print(
+        f"map IoU {summary['map_iou']:.3f}, ATE {summary['ate_m']:.3f} m, planned path "
+        f"{summary['path_length_m']:.2f} m, people OSPA {summary['ospa_m']:.3f} m, "
+        f"{summary['time_s']:.0f} s; wrote {png}"
+    )
     return 0
+
+
+def _write_files(out, res) -> None:
+    """The SLAM outputs as ``jaxslam slam`` writes them, plus the world, the truth, the path."""
+    import numpy as np
+
+    from jaxslam.cli.slam import _write_outputs
+    from jaxslam.io.atomic import atomic_path
+    from jaxslam.io.mapserver import write_map
+    from jaxslam.pipelines.slam_live import live_config
+
+    _write_outputs(out, res.slam, live_config())
+    w = res.world
+    write_map(out / "world", w.data, w.resolution, w.origin)
+    period = res.metrics["scan_period_s"]
+    k = np.arange(res.true_poses.shape[0])
+    tables = {
+        "truth.csv": ("scan,t,x,y,theta", np.column_stack([k, k * period, res.true_poses]),
+                      ["%d", "%.6f", "%.6f", "%.6f", "%.6f"]),
+        "path.csv": ("x,y", res.path.points, ["%.6f", "%.6f"]),
+    }  # fmt: skip
+    for name, (header, rows, fmt) in tables.items():
+        with atomic_path(out / name) as tmp:
+            np.savetxt(tmp, rows, delimiter=",", header=header, comments="", fmt=fmt)

@@ -41,8 +41,13 @@ def register(subparsers) -> None:
     e.add_argument(
         "--route",
         default=None,
-        help="FILE.csv with columns x,y: waypoints driven in order, in straight lines",
+        help="FILE.csv with columns x,y: waypoints driven in order, each leg planned (straight "
+        "where it keeps 0.2 m from the walls, else around them by A*)",
     )
+    e.add_argument(
+        "--explore", action="store_true",
+        help="no route: the robot drives to the nearest frontier of what it has seen until none is left",
+    )  # fmt: skip
     e.add_argument("--people", type=int, default=0, help="walking people in the world")
     e.add_argument(
         "--speed", type=float, default=1.0, help="k: serve k times faster than the device rate"
@@ -109,7 +114,7 @@ def run_emulate(args: argparse.Namespace) -> int:
         raise ConfigError(f"--people must be >= 0, got {args.people}")
     needs_world = [
         f"--{k}" for k in ("start", "route", "truth") if getattr(args, k) is not None
-    ] + (["--people"] if args.people else [])
+    ] + (["--people"] if args.people else []) + (["--explore"] if args.explore else [])
     if args.world is None and needs_world:
         raise ConfigError(f"{', '.join(needs_world)} need --world (a map_server YAML)")
     scene = None
@@ -160,7 +165,7 @@ def run_emulate(args: argparse.Namespace) -> int:
                 ppl = ppl._replace(position=tracks[-1])  # where they are at the last scan
             png = plot_grid_world(
                 scene.map, out / "world.png", people=ppl, tracks=tracks,
-                route=scene.route, trajectory=traj, start=scene.start,
+                route=scene.path, trajectory=traj, start=scene.start,
                 title=f"emulated world {args.world}",
             )  # fmt: skip
             extra = {
@@ -200,19 +205,18 @@ def _emulator_scene(args: argparse.Namespace):
     from jaxslam.io.mapserver import read_map
     from jaxslam.sim.gridworld import read_route, segment_is_free
 
+    if args.explore and args.route is not None:
+        raise ConfigError("--route and --explore exclude each other")
     world = read_map(args.world)
     route = read_route(args.route) if args.route is not None else None
     if args.start is not None:
         ok, _ = segment_is_free(world, args.start[:2], args.start[:2])
         if not ok:
             raise ConfigError(f"--start {args.start[0]} {args.start[1]} is not on a free cell")
-    if route is not None and args.start is not None:
-        from jaxslam.sim.laser import check_route
-
-        check_route(world, args.start, route)
     from jaxslam.sim.laser import LiveWorld
 
-    return LiveWorld(world, start=args.start, route=route, people=args.people, seed=args.seed)
+    return LiveWorld(world, start=args.start, route=route, people=args.people, seed=args.seed,
+                     explore=args.explore)  # fmt: skip
 
 
 _RECORD_STATS = (

@@ -51,7 +51,7 @@ def _write_outputs(out, res, cfg) -> None:
 
     from jaxslam.io.atomic import atomic_path
     from jaxslam.io.g2o import G2OData, write_g2o
-    from jaxslam.io.mapserver import FREE, OCCUPIED, UNKNOWN, write_map
+    from jaxslam.io.mapserver import write_map
     from jaxslam.io.trajectory import poses_from_xytheta, write_tum
 
     write_tum(out / "trajectory.tum", res.timestamps, poses_from_xytheta(res.poses))
@@ -78,11 +78,8 @@ def _write_outputs(out, res, cfg) -> None:
 
         lo = np.asarray(res.grid.log_odds)
         seen = np.asarray(res.grid.observed)
-        data = np.full(lo.shape, UNKNOWN, np.int8)
-        data[seen & (lo < -0.4)] = FREE
-        data[seen & (lo > 0.4)] = OCCUPIED
-        origin = np.asarray(res.grid.origin)
-        write_map(out / "map", data, res.grid.resolution, (origin[0], origin[1], 0.0))
+        m = res.occupancy_map()
+        write_map(out / "map", m.data, m.resolution, m.origin)
         img = np.where(seen, 1.0 / (1.0 + np.exp(lo)), 0.5)
         with atomic_path(out / "map.png") as tmp:
             plt.imsave(tmp, img[::-1], cmap="gray", vmin=0, vmax=1)

@@ -58,6 +58,10 @@ __all__ = [
     "distance_fields",
     "descend",
     "plan_many",
+    "line_of_sight",
+    "shortcut",
+    "RoutePlan",
+    "plan_route",
 ]
 
 SQRT2 = math.sqrt(2.0)
@@ -309,6 +313,94 @@ def dijkstra(grid: PlanningGrid, start, goal, **kw) -> PathResult:
     """:func:`shortest_path` with ``method="dijkstra"``."""
     return shortest_path(grid, start, goal, method="dijkstra", **kw)
 
+
+# --------------------------------------------------------------------------- routes
+def line_of_sight(grid: PlanningGrid, a, b) -> bool:
+    """Whether the straight segment ``a -> b`` (metres) crosses traversable cells only (sampled
+    every quarter cell, both ends included)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    n = int(np.ceil(np.linalg.norm(b - a) / (0.25 * grid.resolution))) + 1
+    cells = world_to_cell(grid, a + np.linspace(0.0, 1.0, n)[:, None] * (b - a))
+    h, w = grid.shape
+    inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
+    if not inside.all():
+        return False
+    return bool(grid.traversable[cells[:, 0], cells[:, 1]].all())
+
+
+def shortcut(grid: PlanningGrid, points: np.ndarray) -> np.ndarray:
+    """The corners of a cell path: from each kept point, jump to the farthest later point still in
+    :func:`line_of_sight` (greedy string pulling). Keeps the first and last points; every kept
+    segment is traversable, and by the triangle inequality the result is never longer than the
+    polyline of ``points``."""
+    pts = np.asarray(points, np.float64)
+    if pts.shape[0] <= 2:
+        return pts
+    keep, i = [0], 0
+    last = pts.shape[0] - 1
+    while i < last:
+        j = last
+        while j > i + 1 and not line_of_sight(grid, pts[i], pts[j]):
+            j -= 1
+        keep.append(j)
+        i = j
+    return pts[keep]
+
+
+class RoutePlan(NamedTuple):
+    """A route through waypoints, planned leg by leg.
+
+    Attributes:
+        points: (M, 2) the corners to drive in straight lines, metres, start excluded; every given
+            waypoint is one of them (exactly), in order.
+        waypoint_index: (K,) index in ``points`` of each given waypoint.
+        length_m: length of the polyline start -> points.
+        planned_legs: legs whose straight segment was blocked (planned with A*).
+    """
+
+    points: np.ndarray
+    waypoint_index: np.ndarray
+    length_m: float
+    planned_legs: int
+
+
+def plan_route(grid: PlanningGrid, start, waypoints) -> RoutePlan:
+    """Plan ``start -> waypoints[0] -> ... -> waypoints[-1]`` on ``grid``: a leg whose straight
+    segment is traversable (:func:`line_of_sight`) is kept as it is; any other leg is the A* path
+    between its ends, reduced to its corners by :func:`shortcut` (with the exact ends, not their
+    cell centres).
+
+    Raises:
+        PlanningError: the start or a waypoint outside the map or blocked, or a waypoint
+            unreachable from the one before (the message names the waypoint).
+    """
+    start = np.asarray(start, np.float64).reshape(-1)[:2]
+    wps = np.asarray(waypoints, np.float64).reshape(-1, 2)
+    _endpoint(grid, start, "start", False)
+    legs, index, planned, count = [], [], 0, 0
+    prev = start
+    for k, wp in enumerate(wps):
+        try:
+            _endpoint(grid, wp, "goal", False)
+            if line_of_sight(grid, prev, wp):
+                leg = wp[None]
+            else:
+                pts = astar(grid, prev, wp).points.copy()
+                pts[0], pts[-1] = prev, wp
+                leg = shortcut(grid, pts)[1:]
+                planned += 1
+        except PlanningError as e:
+            raise PlanningError(
+                e.reason, f"route waypoint {k} ({wp[0]:.3f}, {wp[1]:.3f}) m: {e.detail}"
+            ) from None
+        legs.append(leg)
+        count += leg.shape[0]
+        index.append(count - 1)
+        prev = wp
+    pts = np.concatenate(legs, 0) if legs else np.zeros((0, 2))
+    poly = np.concatenate([start[None], pts], 0)
+    length = float(np.sum(np.linalg.norm(np.diff(poly, axis=0), axis=1)))
+    return RoutePlan(pts, np.asarray(index, np.int64), length, planned)
 
 # ---------------------------------------------------------------- wavefront (jittable)
 

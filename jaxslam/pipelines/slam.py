@@ -115,6 +115,22 @@ class SlamResult:
     interrupted: bool = False
     scan_index: np.ndarray | None = None
 
+    def occupancy_map(self, threshold: float = 0.4):
+        """The grid as a trinary :class:`~jaxslam.io.mapserver.OccupancyMap` (what ``map.pgm``
+        holds): observed cells with log-odds above ``threshold`` occupied, below ``-threshold``
+        free, the rest unknown. ``None`` without a grid."""
+        if self.grid is None:
+            return None
+        from jaxslam.io.mapserver import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+
+        lo = np.asarray(self.grid.log_odds)
+        seen = np.asarray(self.grid.observed)
+        data = np.full(lo.shape, UNKNOWN, np.int8)
+        data[seen & (lo < -threshold)] = FREE
+        data[seen & (lo > threshold)] = OCCUPIED
+        o = np.asarray(self.grid.origin, np.float64)
+        return OccupancyMap(data, float(self.grid.resolution), (float(o[0]), float(o[1]), 0.0))
+
     def summary(self) -> dict:
         out = {
             "interrupted": self.interrupted,

@@ -604,7 +604,9 @@ class LiveWorld:
     """A world advanced one revolution at a time (host side, for the emulator).
 
     The robot stands at ``start`` (default: a free cell chosen from ``seed``) for revolution 0,
-    then drives ``route`` in straight segments; after the last waypoint it stands and the people
+    then drives ``route``: the waypoints in order, each leg planned on the world
+    (:func:`jaxslam.mapping.planning.plan_route`: straight where the segment keeps ``clearance``
+    metres from the walls, else the A* path's corners); after the last waypoint it stands and the people
     walk on. Revolution ``k`` is at time ``k / rate_hz`` (the device's clock, so the truth does not
     depend on how fast a client reads). :meth:`measure` casts the beams of a revolution.
 
@@ -617,9 +619,17 @@ class LiveWorld:
         lidar, robot: the models.
         capacity: beams per :meth:`measure` call (padding keeps one compiled shape).
         warm: compile the kernels in the constructor.
+        clearance: robot radius for the route planning (metres).
+        explore: no route: after each revolution the robot updates what it has seen and, at the
+            end of each leg, drives to the nearest frontier (:class:`jaxslam.sim.explore.Explorer`)
+            until none is left.
+
+    Attributes:
+        route: the given waypoints; path: the corners driven (:class:`RoutePlan` ``points``).
 
     Raises:
-        ConfigError: a start off the free cells or a route that leaves them.
+        ConfigError: a start off the free cells.
+        PlanningError: a waypoint off the free space or unreachable (the message names it).
     """
 
     def __init__(
@@ -634,6 +644,8 @@ class LiveWorld:
         robot: RobotConfig | None = None,
         capacity: int = 512,
         warm: bool = True,
+        clearance: float = 0.2,
+        explore: bool = False,
     ) -> None:
         self.map = world_map
         self.lidar = lidar or rplidar_a1_config()
@@ -646,10 +658,24 @@ class LiveWorld:
         if not ok:
             raise ConfigError(f"start ({start[0]:.3f}, {start[1]:.3f}) is not on a free cell")
         self.start = start
+        if explore and route is not None:
+            raise ConfigError("a route and explore exclude each other")
         route = np.zeros((0, 2)) if route is None else np.asarray(route, np.float64).reshape(-1, 2)
-        if route.shape[0]:
-            check_route(world_map, start, route)
         self.route = route
+        self.plan = None
+        self.explorer = None
+        if explore:
+            from jaxslam.sim.explore import Explorer
+
+            self.explorer = Explorer(world_map, clearance=clearance)
+            self.explorer.observe(start)
+            route = self._leg(start)
+        elif route.shape[0]:
+            from jaxslam.mapping.planning import plan_route, planning_grid
+
+            self.plan = plan_route(planning_grid(world_map, clearance), start, route)
+            route = self.plan.points
+        self.path = route
         if isinstance(people, int | np.integer):
             people = generate_people(world_map, int(people), self.seed, avoid=start[None, :2])
         self.people_np = people
@@ -657,6 +683,8 @@ class LiveWorld:
         self.world = grid_world(world_map)
         dt = jnp.float32
         cap = max(16, 1 << int(np.ceil(np.log2(max(route.shape[0], 1)))))  # few compiled shapes
+        if explore:
+            cap = self._EXPLORE_CAPACITY
         padded = np.zeros((cap, 2))
         padded[: route.shape[0]] = route
         self._route = jnp.asarray(padded, dt)
@@ -677,6 +705,25 @@ class LiveWorld:
             r = self._measure(k, 0, self.world, self._people, self._robot.pose, jnp.zeros(capacity))
             np.asarray(r.range)
 
+    _EXPLORE_CAPACITY = 64  # corners of one exploration leg (one compiled shape)
+
+    def _leg(self, pose) -> np.ndarray:
+        """The explorer's next leg from ``pose`` (empty when exploration is over)."""
+        pts = self.explorer.next_route(pose)
+        if pts is None:
+            return np.zeros((0, 2))
+        return pts[-self._EXPLORE_CAPACITY :]  # (a longer leg starts at a later corner)
+
+    def _set_route(self, pts: np.ndarray) -> None:
+        padded = np.zeros((self._route.shape[0], 2))
+        padded[: pts.shape[0]] = pts
+        self._route = jnp.asarray(padded, self._route.dtype)
+        self._n_route = jnp.asarray(pts.shape[0], jnp.int32)
+        self._robot = self._robot._replace(
+            waypoint=jnp.zeros_like(self._robot.waypoint), done=jnp.asarray(pts.shape[0] == 0)
+        )
+        self.path = np.concatenate([self.path, pts]) if self.path.shape[0] else pts
+
     @property
     def people_count(self) -> int:
         return int(self.people_np.position.shape[0])
@@ -688,6 +735,15 @@ class LiveWorld:
                 self._key, self.revolution, self._robot, self._people, self.world, self._route,
                 self._n_route,
             )  # fmt: skip
+            if self.explorer is not None and not self.explorer.finished:
+                pose = np.asarray(self._robot.pose, np.float64)
+                self.explorer.observe(pose)
+                if bool(self._robot.done):
+                    self._set_route(self._leg(pose))
+                elif self.revolution % 3 == 0:
+                    left = np.asarray(self._route)[int(self._robot.waypoint) : int(self._n_route)]
+                    if not self.explorer.leg_is_clear(pose, left):
+                        self._set_route(self._leg(pose))
         self.revolution += 1
         return (
             self.revolution,
@@ -698,6 +754,8 @@ class LiveWorld:
 
     @property
     def route_done(self) -> bool:
+        if self.explorer is not None:
+            return self.explorer.finished and bool(self._robot.done)
         return bool(self._robot.done) or self.route.shape[0] == 0
 
     def measure(self, bearings: np.ndarray, call: int) -> tuple[np.ndarray, np.ndarray]:
@@ -721,6 +779,14 @@ class LiveWorld:
         return {
             "start": self.start.tolist(),
             "route_waypoints": int(self.route.shape[0]),
+            "route_corners": int(self.path.shape[0]),
+            "route_planned_legs": 0 if self.plan is None else int(self.plan.planned_legs),
+            "route_length_m": 0.0 if self.plan is None else self.plan.length_m,
+            **({} if self.explorer is None else {
+                "explore_goals": len(self.explorer.goals),
+                "explore_finished": self.explorer.finished,
+                "explore_coverage": self.explorer.coverage(self.start),
+            }),  # fmt: skip
             "people": self.people_count,
             "lidar": dataclasses.asdict(self.lidar),
             "robot": dataclasses.asdict(self.robot),

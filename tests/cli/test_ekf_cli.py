@@ -1,4 +1,4 @@
-"""The `jaxslam demo` and `jaxslam ekf` subcommands (in process, so compiled kernels are shared)."""
+"""The `jaxslam ekf` subcommand (in process, so compiled kernels are shared)."""
 
 from __future__ import annotations
 
@@ -48,12 +48,12 @@ def bar_log(monkeypatch):
     return _Bar.log
 
 
-def test_demo_writes_pictures_and_summary(tmp_path, bar_log):
+def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log):
     from jaxslam.ekf.state import EkfParams
     from jaxslam.pipelines.ekf_slam import default_config, monte_carlo
     from jaxslam.sim.worlds import CloisterScenario
 
-    assert main(["demo", "--runs", "8", "--out", str(tmp_path)]) == 0
+    assert main(["ekf", "--dataset", "sim", "--runs", "8", "--out", str(tmp_path)]) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     for png in ("ekf_map.png", "nees.png"):
         assert (tmp_path / png).stat().st_size > 10_000

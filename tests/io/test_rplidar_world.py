@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from jaxslam.cli.main import main
-from jaxslam.errors import ConfigError
+from jaxslam.errors import PlanningError
 from jaxslam.io.mapserver import write_map
 from jaxslam.io.rplidar import RPLidar
 from jaxslam.io.rplidar_emulator import Faults, RPLidarEmulator
-from jaxslam.sim.gridworld import generate_world
+from jaxslam.sim.gridworld import generate_world, segment_is_free
 from jaxslam.sim.laser import LidarConfig, LiveWorld, grid_world, ray_discs, raycast
 
 START = (7.5, 1.5, np.pi / 2)  # world seed 3: a room x 6-9 m, y 0-6 m, heading to the route
@@ -138,8 +138,16 @@ def test_robot_stops_at_the_end_and_people_walk_on(world):
     sc2 = LiveWorld(world, start=START, route=ROUTE[:1], people=2, seed=4)
     again = np.array([sc2.next_revolution()[2] for _ in range(45)])
     np.testing.assert_array_equal(again, poses)
-    with pytest.raises(ConfigError, match="leaves the free space"):
-        LiveWorld(world, start=START, route=np.array([[7.5, 8.0]]), warm=False)
+    with pytest.raises(PlanningError, match="route waypoint 1 .*occupied") as e:
+        LiveWorld(world, start=START, route=np.array([[7.5, 4.0], [9.0, 3.0]]), warm=False)
+    assert e.value.reason == "goal_blocked"
+    # a waypoint behind a wall is reached around it, every corner segment clear of the walls
+    far = LiveWorld(world, start=START, route=np.array([[2.0, 2.0]]), warm=False)
+    corners = np.concatenate([np.asarray(START)[None, :2], far.path])
+    assert far.plan.planned_legs == 1 and far.path.shape[0] > 1
+    np.testing.assert_array_equal(far.path[-1], [2.0, 2.0])
+    for a, b in zip(corners[:-1], corners[1:], strict=True):
+        assert segment_is_free(world, a, b, clearance=0.2 - world.resolution)[0]
 
 
 def test_cli_emulate_world(world, tmp_path, monkeypatch, capsys):

@@ -301,3 +301,46 @@ def test_cli_plan_writes_path_plot_and_summary(tmp_path):
     rc = main(["plan", str(tmp_path / "map.yaml"), "--start", "0", "0", "--goal", "3.85", "-0.75",
                "--out", str(tmp_path / "o3")])
     assert rc == 2  # start outside the map: a PlanningError reported as an error line
+
+
+def test_route_keeps_straight_legs_and_plans_around_walls():
+    from scipy.ndimage import distance_transform_edt
+
+    from jaxslam.mapping import plan_route
+
+    data = np.full((H, W), FREE, np.int8)
+    data[[0, -1], :] = OCCUPIED
+    data[:, [0, -1]] = OCCUPIED
+    data[: H - 6, 16] = OCCUPIED  # a wall from the bottom, a 5-cell gap at the top
+    data[16:20, 24:28] = OCCUPIED  # a pillar in the right room
+    grid = planning_grid(data, 0.15, resolution=RES)
+    start, wps = np.array([0.5, 0.5]), np.array([[1.2, 0.6], [2.6, 0.5], [2.95, 2.05]])
+    plan = plan_route(grid, start, wps)
+    np.testing.assert_array_equal(plan.points[0], wps[0])  # the open leg is kept as it is
+    np.testing.assert_array_equal(plan.points[plan.waypoint_index], wps)
+    assert plan.planned_legs == 2 and plan.points.shape[0] > 3
+    # every driven segment keeps the radius from every occupied cell centre (own check: a dense
+    # sampling against scipy's distance transform, not the planner's line_of_sight)
+    clear = distance_transform_edt(data != OCCUPIED) * RES
+    corners = np.concatenate([start[None], plan.points])
+    for a, b in zip(corners[:-1], corners[1:], strict=True):
+        t = np.linspace(0.0, 1.0, 200)[:, None]
+        p = a + t * (b - a)
+        cell = np.floor(p / RES).astype(int)
+        assert (clear[cell[:, 1], cell[:, 0]] > 0.15 - 1e-9).all()
+    seg = np.linalg.norm(np.diff(corners, axis=0), axis=1)
+    assert plan.length_m == pytest.approx(seg.sum())
+    # never longer than A*'s cell paths over the same legs, never shorter than the straight lines
+    legs = np.concatenate([start[None], wps])
+    a_len = sum(astar(grid, a, b).length_m for a, b in zip(legs[:-1], legs[1:], strict=True))
+    assert np.linalg.norm(np.diff(legs, axis=0), axis=1).sum() < plan.length_m <= a_len + 2 * RES
+    # the second leg has to pass the gap at the top of the wall
+    assert corners[:, 1].max() > (H - 6) * RES
+    with pytest.raises(PlanningError, match="route waypoint 1") as e:
+        plan_route(grid, start, [[1.2, 0.6], [1.65, 0.6]])  # on the wall
+    assert e.value.reason == "goal_blocked"
+    closed = data.copy()
+    closed[H - 6:, 16] = OCCUPIED
+    with pytest.raises(PlanningError, match="route waypoint 0") as e:
+        plan_route(planning_grid(closed, 0.15, resolution=RES), start, [[2.6, 0.5]])
+    assert e.value.reason == "unreachable"
