@@ -119,6 +119,7 @@ def measure(args) -> dict:
     sc = CloisterScenario()
     params = EkfParams.from_std(sc.q, sc.s)
     over = {k: v for k, v in (("unroll", args.unroll), ("block", args.block)) if v is not None}
+    over["linearization"] = args.linearization
     cfg = default_config(sc, **over)
     key = jax.random.PRNGKey(0)
     streams = default_streams(runs, args.batch_size)
@@ -205,6 +206,10 @@ def main() -> None:
     ap.add_argument("--np-repeats", type=int, default=None, help="timed batches per process, batched NumPy")
     ap.add_argument("--loop-runs", type=int, default=None, help="timed runs per process, NumPy loop")
     ap.add_argument("--setting", choices=("one", "all", "both"), default="both")
+    ap.add_argument(
+        "--linearization", choices=("standard", "fej"), default="standard",
+        help="our filter's Jacobians (the NumPy anchors run the standard filter)",
+    )  # fmt: skip
     ap.add_argument("--_worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     args.runs = args.runs or (200 if args.quick else 1000)

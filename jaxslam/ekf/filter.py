@@ -38,8 +38,12 @@ from jaxslam.ekf.state import EkfConfig, EkfParams, EkfState, StepInfo
 from jaxslam.errors import ConfigError
 from jaxslam.filters import symmetrize
 from jaxslam.geometry import wrap_angle
+from jaxslam.numerics import inv2x2, safe_sqrt
 
-__all__ = ["Measurements", "predict", "update", "initialize", "step", "run", "robot_nees", "motion_fn"]
+__all__ = [
+    "Measurements", "predict", "update", "initialize", "step", "run", "robot_nees", "motion_fn",
+    "remove_tentative",
+]  # fmt: skip
 
 
 class Measurements(NamedTuple):
@@ -70,19 +74,22 @@ def predict(state: EkfState, u: Float[Array, " nu"], params: EkfParams, config: 
     x, P = state.x, state.P
     noise = jnp.zeros(config.noise_dim, x.dtype)
     pose, F, G = motion_jacobians(f, x[:3], u.astype(x.dtype), noise)
+    if config.linearization == "fej":
+        # every motion model here moves the position by g(heading, u): F = [[I, dp/dtheta], [0, 1]];
+        # FEJ evaluates dp/dtheta = J (p_{k+1|k} - p_{k|k}) at the last prior instead of p_{k|k}
+        d = pose[:2] - state.prior[:2].astype(x.dtype)
+        F = F.at[0, 2].set(-d[1]).at[1, 2].set(d[0])
     Prr = F @ P[:3, :3] @ F.T + G @ params.Q.astype(x.dtype) @ G.T
     Prm = F @ P[:3, 3:]
     P = P.at[:3, :3].set(symmetrize(Prr)).at[:3, 3:].set(Prm).at[3:, :3].set(Prm.T)
-    return state._replace(x=x.at[:3].set(pose), P=P)
+    return state._replace(x=x.at[:3].set(pose), P=P, prior=pose.astype(state.prior.dtype))
 
 
-def _inv2(Z):
-    det = Z[0, 0] * Z[1, 1] - Z[0, 1] * Z[1, 0]
-    return jnp.stack([jnp.stack([Z[1, 1], -Z[0, 1]]), jnp.stack([-Z[1, 0], Z[0, 0]])]) / det, det
-
-
-def _innovation(x, P, slot, y, S, pending=()):
+def _innovation(x, P, slot, y, S, pending=(), lin=None):
     """Innovation of measurement ``y`` of the landmark in ``slot``: (v, Z, Zi, det, HP).
+
+    ``lin = (pose, first)``: the Jacobians are taken at the robot pose ``pose`` and the landmark's
+    first estimate ``first[slot]`` (FEJ); the predicted measurement always at the current ``x``.
 
     ``H P`` (2, n) comes from the 5 rows of P that H touches, as broadcast products (one fused
     elementwise kernel on the CPU instead of two batched dots under ``vmap``). ``pending`` lists
@@ -94,6 +101,8 @@ def _innovation(x, P, slot, y, S, pending=()):
     zero = jnp.zeros((), jnp.int32)
     pl = lax.dynamic_slice(x, (i,), (2,))
     h, Hr, Hl = observation_jacobians(x[:3], pl)
+    if lin is not None:
+        _, Hr, Hl = observation_jacobians(lin[0].astype(x.dtype), lin[1][slot].astype(x.dtype))
     Pl = lax.dynamic_slice(P, (i, zero), (2, n))
     HP = (
         Hr[:, 0:1] * P[0][None]
@@ -117,7 +126,7 @@ def _innovation(x, P, slot, y, S, pending=()):
     Z = symmetrize(E + S)
     v = y - h
     v = v.at[1].set(wrap_angle(v[1]))
-    Zi, det = _inv2(Z)
+    Zi, det = inv2x2(Z)
     return v, Z, Zi, det, HP
 
 
@@ -147,11 +156,7 @@ def _apply_update(x, P, v, Z, Zi, HP, accept, joseph: bool):
     ell = jnp.where(nz, c01 / c00_safe, 0.0)
     d0, d1 = c00, c11 - ell * c01  # C = L diag(d) L^T, L = [[1, 0], [ell, 1]]
 
-    def sqrt_neg(d):  # sqrt(-d) for d <= 0, with a finite gradient at 0 (rejected updates)
-        ok = d < 0
-        return jnp.where(ok, jnp.sqrt(jnp.where(ok, -d, 1.0)), 0.0)
-
-    r0, r1 = sqrt_neg(d0), sqrt_neg(d1)
+    r0, r1 = safe_sqrt(-d0), safe_sqrt(-d1)  # finite gradient at 0 (rejected updates)
     R = jnp.stack([jnp.stack([r0, r0 * ell]), jnp.stack([jnp.zeros_like(r1), r1])])  # C = -R^T R
     W = jnp.concatenate([R, (v @ A)[None]], axis=0) @ HP  # (3, n): s_0, s_1, dx
     s0, s1 = W[0], W[1]
@@ -169,7 +174,7 @@ def _downdate(P, terms):
     return P - dP
 
 
-def _update_one(carry, meas, params: EkfParams, config: EkfConfig, slot, found, pending=None):
+def _update_one(carry, meas, params: EkfParams, config: EkfConfig, slot, found, pending=None, lin=None):
     """Gated update of one measurement with its landmark slot; returns carry and stats.
 
     With ``pending`` (a list of rank-1 terms not yet subtracted from the carried P, see
@@ -179,7 +184,7 @@ def _update_one(carry, meas, params: EkfParams, config: EkfConfig, slot, found, 
     x, P = carry
     y, ok = meas
     S = params.S.astype(x.dtype)
-    v, Z, Zi, det, HP = _innovation(x, P, slot, y, S, pending or ())
+    v, Z, Zi, det, HP = _innovation(x, P, slot, y, S, pending or (), lin)
     d2 = v @ Zi @ v
     valid = ok & found
     accept = valid & (d2 < config.gate)
@@ -247,53 +252,60 @@ def update(
     S = params.S.astype(state.x.dtype)
     dt = state.x.dtype
     indexed = config.association == "indexed"
+    lin = _linearization_points(state, config)
 
-    def one(x, P, acc, y, mid, ok):
+    def one(x, P, acc, hits, y, mid, ok):
         if indexed:
             slot, found = mid, state.mask[mid]
             is_new = ok & ~found
-            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
+            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found, lin=lin)
         elif config.association == "known":
             slot, found = _known_slot(state.mask, state.ids, mid)
             is_new = ok & ~found
-            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
+            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found, lin=lin)
         else:
             d2 = _nn_distances(x, P, y, S, state.mask)
             slot = jnp.argmin(d2).astype(jnp.int32)
             dmin = d2[slot]
             is_new = ok & (dmin > config.new_landmark_threshold)
             found = jnp.isfinite(dmin)
-            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found)
+            (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found, lin=lin)
             # an ambiguous measurement (gate < d2 <= new threshold) counts as rejected; a new one does not
             st = (st[0], st[1], st[2], jnp.where(is_new, 0, st[3]))
         # the step's sums ride in the carry as one (4,) vector: one small kernel per update
         # instead of four per-measurement outputs (the per-update kernel count is what costs on
         # the CPU)
         acc = acc + _stats_vector(st, dt)
-        return (x, P, acc), (None if indexed else is_new)
+        hits = hits.at[slot].add(st[2])
+        return (x, P, acc, hits), (None if indexed else is_new)
 
     def body(carry, m):
-        x, P, acc = carry
+        x, P, acc, hits = carry
         y, mid, ok = m
         if not config.sparse_steps:
-            return one(x, P, acc, y, mid, ok)
+            return one(x, P, acc, hits, y, mid, ok)
 
-        def skip(x, P, acc, y, mid, ok):
-            return (x, P, acc), (None if indexed else jnp.zeros((), bool))
+        def skip(x, P, acc, hits, y, mid, ok):
+            return (x, P, acc, hits), (None if indexed else jnp.zeros((), bool))
 
-        return lax.cond(ok, one, skip, x, P, acc, y, mid, ok)
+        return lax.cond(ok, one, skip, x, P, acc, hits, y, mid, ok)
 
     # "indexed": row k is landmark k, a loop index, never batched
     ids = jnp.arange(K, dtype=jnp.int32) if indexed else meas.ids
-    (x, P, acc), new = lax.scan(
+    (x, P, acc, hits), new = lax.scan(
         body,
-        (state.x, state.P, jnp.zeros(4, dt)),
+        (state.x, state.P, jnp.zeros(4, dt), jnp.zeros_like(state.seen)),
         (meas.z.astype(dt), ids, meas.mask),
         unroll=config.unroll,
     )
     if indexed:  # row k is new when measured and its slot is still empty
         new = meas.mask & ~state.mask
-    return state._replace(x=x, P=P), new, _stats_from_vector(acc)
+    return state._replace(x=x, P=P, seen=state.seen + hits), new, _stats_from_vector(acc)
+
+
+def _linearization_points(state: EkfState, config: EkfConfig):
+    """``(robot pose, first landmark estimates)`` of the measurement Jacobians under FEJ, else None."""
+    return (state.prior, state.first) if config.linearization == "fej" else None
 
 
 def _stats_vector(st, dt):
@@ -330,23 +342,28 @@ def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, conf
         return a.reshape((nb, k) + a.shape[1:])
 
     xs = tuple(blocks(a) for a in (meas.z.astype(dt), slots, found, meas.mask))
+    lin = _linearization_points(state, config)
 
-    def one_block(x, P, acc, ys, sl, fd, ok):
+    def one_block(x, P, acc, hits, ys, sl, fd, ok):
         pending = []
         for j in range(k):
-            (x, pending), st = _update_one((x, P), (ys[j], ok[j]), params, config, sl[j], fd[j], pending)
+            (x, pending), st = _update_one(
+                (x, P), (ys[j], ok[j]), params, config, sl[j], fd[j], pending, lin
+            )
             acc = acc + _stats_vector(st, dt)
-        return x, _downdate(P, pending), acc
+            hits = hits.at[sl[j]].add(st[2])
+        return x, _downdate(P, pending), acc, hits
 
     def body(carry, blk):
         if config.sparse_steps:  # skip blocks of padding rows
-            out = lax.cond(jnp.any(blk[3]), one_block, lambda x, P, acc, *_: (x, P, acc), *carry, *blk)
+            out = lax.cond(jnp.any(blk[3]), one_block, lambda x, P, acc, hits, *_: (x, P, acc, hits), *carry, *blk)
         else:
             out = one_block(*carry, *blk)
         return out, None
 
-    (x, P, acc), _ = lax.scan(body, (state.x, state.P, jnp.zeros(4, dt)), xs, unroll=config.unroll)
-    return state._replace(x=x, P=P), meas.mask & ~found, _stats_from_vector(acc)
+    init = (state.x, state.P, jnp.zeros(4, dt), jnp.zeros_like(state.seen))
+    (x, P, acc, hits), _ = lax.scan(body, init, xs, unroll=config.unroll)
+    return state._replace(x=x, P=P, seen=state.seen + hits), meas.mask & ~found, _stats_from_vector(acc)
 
 
 def _add_landmark(state: EkfState, y, mid, S, slot, do) -> EkfState:
@@ -372,6 +389,9 @@ def _add_landmark(state: EkfState, y, mid, S, slot, do) -> EkfState:
         mask=state.mask.at[slot].set(state.mask[slot] | do),
         ids=state.ids.at[slot].set(jnp.where(do, mid.astype(jnp.int32), state.ids[slot])),
         n=state.n + do.astype(jnp.int32),
+        first=state.first.at[slot].set(jnp.where(do, lm.astype(state.first.dtype), state.first[slot])),
+        seen=state.seen.at[slot].set(jnp.where(do, 1, state.seen[slot])),
+        born=state.born.at[slot].set(jnp.where(do, state.step, state.born[slot])),
     )
 
 
@@ -386,7 +406,6 @@ def initialize(
     Returns:
         (state, n_added, n_overflow): overflow counts candidates dropped because the map is full.
     """
-    C = state.mask.shape[0]
     S = params.S.astype(state.x.dtype)
     z = meas.z.astype(state.x.dtype)
     one = config.init == "one"
@@ -406,7 +425,8 @@ def initialize(
         cand = cand & still_new(st, y, mid)
         if one:
             cand = cand & (added == 0)
-        slot, room = jnp.minimum(st.n, C - 1), st.n < C
+        free = ~st.mask  # the first free slot (in order while nothing is removed)
+        slot, room = jnp.argmax(free).astype(jnp.int32), jnp.any(free)
         do = cand & room
         st = _add_landmark(st, y, mid, S, slot, do)
         return (st, added + do.astype(jnp.int32), over + (cand & ~room).astype(jnp.int32)), None
@@ -453,6 +473,9 @@ def _initialize_indexed(state: EkfState, z, new, S, one: bool):
         mask=state.mask | sel,
         ids=jnp.where(sel, jnp.arange(K, dtype=jnp.int32), state.ids),
         n=state.n + added,
+        first=jnp.where(sel[:, None], lm.astype(state.first.dtype), state.first),
+        seen=jnp.where(sel, 1, state.seen),
+        born=jnp.where(sel, state.step, state.born),
     )
     return st, added, jnp.zeros((), jnp.int32)
 
@@ -493,6 +516,9 @@ def _initialize_indexed_one(state: EkfState, z, sel, S):
         mask=state.mask | sel,
         ids=jnp.where(sel, jnp.arange(sel.shape[0], dtype=jnp.int32), state.ids),
         n=state.n + added,
+        first=jnp.where(sel[:, None], lm_s.astype(state.first.dtype)[None], state.first),
+        seen=jnp.where(sel, 1, state.seen),
+        born=jnp.where(sel, state.step, state.born),
     )
     return st, added, jnp.zeros((), jnp.int32)
 
@@ -534,8 +560,36 @@ def step(
         )
     else:
         state, (nis, nll, n_assoc, n_rej, n_new, n_over) = correct(state)
+    n_removed = jnp.zeros((), jnp.int32)
+    if config.tentative_steps > 0:
+        state, n_removed = remove_tentative(state, config)
+    state = state._replace(step=state.step + 1)
     nees = robot_nees(state, truth) if truth is not None else jnp.full((), jnp.nan, state.x.dtype)
-    return state, StepInfo(nis, nll, n_assoc, n_rej, n_new, n_over, nees, state.x[:3], state.P[:3, :3])
+    return state, StepInfo(
+        nis, nll, n_assoc, n_rej, n_new, n_over, nees, state.x[:3], state.P[:3, :3], n_removed
+    )
+
+
+def remove_tentative(state: EkfState, config: EkfConfig) -> tuple[EkfState, Int[Array, ""]]:
+    """Remove the landmarks still tentative ``config.tentative_steps`` steps after their
+    initialisation (fewer than ``config.min_sightings`` sightings): their slots become free, their
+    rows and columns of P and entries of x zero. Returns the state and the count removed. The
+    O(n^2) pass over P runs only at steps that remove something (``lax.cond``)."""
+    drop = state.mask & (state.seen < config.min_sightings) & (state.step - state.born >= config.tentative_steps)
+
+    def remove(st):
+        sel = jnp.concatenate([jnp.zeros(3, bool), jnp.repeat(drop, 2)])
+        return st._replace(
+            x=jnp.where(sel, 0.0, st.x).astype(st.x.dtype),
+            P=jnp.where(sel[:, None] | sel[None, :], 0.0, st.P).astype(st.P.dtype),
+            mask=st.mask & ~drop,
+            ids=jnp.where(drop, -1, st.ids).astype(st.ids.dtype),
+            n=(st.n - jnp.sum(drop.astype(jnp.int32))).astype(st.n.dtype),
+            seen=jnp.where(drop, 0, st.seen).astype(st.seen.dtype),
+        )
+
+    state = lax.cond(jnp.any(drop), remove, lambda st: st, state)
+    return state, jnp.sum(drop.astype(jnp.int32)).astype(jnp.int32)
 
 
 @functools.partial(jax.jit, static_argnames=("config",))

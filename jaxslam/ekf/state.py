@@ -43,6 +43,21 @@ class EkfConfig:
             updates stay sequential, but their rank-2 downdates are subtracted from P together
             (speed knob for batched runs, where each pass over the covariances is memory-bound;
             results equal up to rounding).
+        linearization: "standard" (every Jacobian at the current estimate) or "fej", the
+            first-estimates Jacobian EKF (Huang, Mourikis & Roumeliotis 2008): the motion
+            Jacobian's heading column uses the difference of the propagated poses of this step
+            and the last (``p_{k+1|k} - p_{k|k-1}``), the measurement Jacobians the robot's
+            propagated pose of the step and each landmark's first estimate. The linearised
+            system then keeps the three unobservable directions (global position and heading)
+            unobservable, which the standard filter does not (it gains spurious information on
+            them and becomes over-confident). Innovations, association and initialisation use
+            the current estimate in both.
+        tentative_steps, min_sightings: landmark management ("known" and "nn" association). A
+            new landmark is tentative until ``min_sightings`` sightings (its initialisation and
+            accepted updates) confirm it; one still tentative ``tentative_steps`` steps after its
+            initialisation is removed and its slot freed for another (spurious detections no longer
+            fill the capacity). ``tentative_steps=0`` (default) keeps every landmark. New
+            landmarks take the first free slot (with no removal: the slots in order).
     """
 
     capacity: int = 36
@@ -56,6 +71,9 @@ class EkfConfig:
     unroll: int = 1
     sparse_steps: bool = False
     block: int = 1
+    linearization: str = "standard"
+    tentative_steps: int = 0
+    min_sightings: int = 2
 
     def __post_init__(self):
         if not isinstance(self.capacity, (int, np.integer)) or self.capacity < 1:
@@ -78,6 +96,12 @@ class EkfConfig:
             raise ConfigError(f"EkfConfig.unroll must be >= 1, got {self.unroll!r}")
         if not isinstance(self.block, (int, np.integer)) or self.block < 1:
             raise ConfigError(f"EkfConfig.block must be a positive integer, got {self.block!r}")
+        if self.linearization not in ("standard", "fej"):
+            raise ConfigError(f"EkfConfig.linearization must be 'standard' or 'fej', got {self.linearization!r}")
+        if self.tentative_steps < 0 or self.min_sightings < 1:
+            raise ConfigError("EkfConfig: tentative_steps must be >= 0 and min_sightings >= 1")
+        if self.tentative_steps > 0 and self.association == "indexed":
+            raise ConfigError("EkfConfig.tentative_steps needs association 'known' or 'nn' (indexed rows own their slots)")
         if self.block > 1 and self.association == "nn":
             raise ConfigError("EkfConfig.block > 1 needs association 'indexed' or 'known' ('nn' updates one at a time)")
 
@@ -133,6 +157,12 @@ class EkfState(NamedTuple):
         mask: (C,) which slots hold a landmark.
         ids: (C,) landmark id held by each slot (-1 when empty or unknown association).
         n: () number of landmarks in the map (slots are filled in order).
+        first: (C, 2) each landmark's first estimate (at its initialisation), the linearisation
+            point of ``linearization="fej"``.
+        prior: (3,) the robot pose after the last prediction (before that step's updates).
+        seen: (C,) sightings of each landmark (initialisation + accepted updates).
+        born: (C,) step at which each landmark was initialised.
+        step: () steps run so far.
     """
 
     x: Float[Array, " n"]
@@ -140,6 +170,11 @@ class EkfState(NamedTuple):
     mask: Bool[Array, " C"]
     ids: Int[Array, " C"]
     n: Int[Array, ""]
+    first: Float[Array, "C 2"]
+    prior: Float[Array, " 3"]
+    seen: Int[Array, " C"]
+    born: Int[Array, " C"]
+    step: Int[Array, ""]
 
 
 class StepInfo(NamedTuple):
@@ -155,6 +190,7 @@ class StepInfo(NamedTuple):
         nees: robot NEES against ``truth`` when given, else NaN.
         pose: (3,) robot pose estimate after the step.
         pose_cov: (3, 3) its covariance.
+        n_removed: tentative landmarks removed at this step (``EkfConfig.tentative_steps``).
     """
 
     nis: Float[Array, ""]
@@ -166,6 +202,7 @@ class StepInfo(NamedTuple):
     nees: Float[Array, ""]
     pose: Float[Array, "3"]
     pose_cov: Float[Array, "3 3"]
+    n_removed: Int[Array, ""]
 
 
 def init_state(pose0, capacity: int, pose_cov=None, dtype=None) -> EkfState:
@@ -189,6 +226,11 @@ def init_state(pose0, capacity: int, pose_cov=None, dtype=None) -> EkfState:
         mask=jnp.zeros(capacity, bool),
         ids=jnp.full(capacity, -1, jnp.int32),
         n=jnp.zeros((), jnp.int32),
+        first=jnp.zeros((capacity, 2), pose0.dtype),
+        prior=pose0,
+        seen=jnp.zeros(capacity, jnp.int32),
+        born=jnp.zeros(capacity, jnp.int32),
+        step=jnp.zeros((), jnp.int32),
     )
 
 

@@ -610,7 +610,8 @@ def load_posegraph(
     dtype=np.float64,
     **kwargs,
 ):
-    """Read a file and build a :class:`jaxslam.posegraph.PoseGraph` (float64 NumPy leaves).
+    """Read a file and build a :class:`jaxslam.posegraph.PoseGraph` (float64 NumPy leaves):
+    :func:`read_g2o` then :func:`jaxslam.posegraph.from_g2o`, for callers that want both.
 
     Args:
         path: g2o or TORO file.
@@ -623,22 +624,9 @@ def load_posegraph(
     Returns:
         ``(graph, data)``: the padded pose graph and the :class:`G2OData` read.
     """
-    from jaxslam.posegraph.graph import from_arrays
+    # the one composition of a reader and a kernel in io, kept for its callers
+    from jaxslam.posegraph.graph import from_g2o
 
     data = read_g2o(path, **kwargs)
-    graph = from_arrays(
-        poses=data.poses,
-        edge_i=data.edge_i,
-        edge_j=data.edge_j,
-        edge_meas=data.edge_meas,
-        edge_info=data.edge_info,
-        landmarks=data.landmarks,
-        lm_pose=data.lm_pose,
-        lm_landmark=data.lm_landmark,
-        lm_meas=data.lm_meas,
-        lm_info=data.lm_info,
-        anchor_sigma=anchor_sigma,
-        capacity=capacity,
-        dtype=dtype,
-    )
+    graph = from_g2o(data, anchor_sigma=anchor_sigma, capacity=capacity, dtype=dtype)
     return graph, data

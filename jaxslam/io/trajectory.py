@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import DataFormatError
+from jaxslam.errors import ConfigError, DataFormatError
 from jaxslam.io._text import iter_lines, parse_floats
 from jaxslam.io.atomic import atomic_path
 
@@ -106,11 +106,11 @@ def _as_poses(poses: np.ndarray) -> np.ndarray:
     if P.ndim == 2 and P.shape[1] == 3:
         return poses_from_xytheta(P)
     if P.ndim != 3 or P.shape[1:] not in ((4, 4), (3, 4)):
-        raise ValueError(
+        raise ConfigError(
             f"poses must be (N, 4, 4), (N, 3, 4) or (N, 3) [x, y, theta]; got {P.shape}"
         )
     if not np.all(np.isfinite(P)):
-        raise ValueError("poses contain non-finite values")
+        raise ConfigError("poses contain non-finite values")
     return P
 
 
@@ -120,7 +120,7 @@ def write_tum(path: str | Path, timestamps: np.ndarray, poses: np.ndarray) -> Pa
     P = _as_poses(poses)
     t = np.asarray(timestamps, dtype=np.float64).reshape(-1)
     if len(t) != len(P):
-        raise ValueError(f"{len(t)} timestamps for {len(P)} poses")
+        raise ConfigError(f"{len(t)} timestamps for {len(P)} poses")
     q = quat_from_rotmat(P[:, :3, :3])
     rows = np.concatenate([t[:, None], P[:, :3, 3], q], 1)
     with atomic_path(path) as tmp, open(tmp, "w") as f:

@@ -22,7 +22,10 @@ from jaxslam.registration.correlative import (
     likelihood_grid,
 )
 
-__all__ = ["FrontEndConfig", "FrontEndState", "FrontEndInputs", "FrontEndInfo", "init", "step", "run"]
+__all__ = [
+    "FrontEndConfig", "FrontEndState", "FrontEndInputs", "FrontEndInfo", "init", "step", "run", "run_chunk",
+    "init_jit",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -134,3 +137,8 @@ def step(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams
 def run(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig):
     """``lax.scan`` of :func:`step` over stacked inputs (a chunk of scans)."""
     return jax.lax.scan(lambda s, x: step(s, x, params, config), state, inputs)
+
+
+# one compilation per front-end configuration and chunk shape, shared by every run in the process
+run_chunk = jax.jit(run, static_argnames="config")
+init_jit = jax.jit(init, static_argnames="config")

@@ -189,14 +189,17 @@ def run_utias(
     gate: float = 9.0,
     callback: Callable[[int], None] | None = None,
     chunk: int = 25000,
+    linearization: str = "standard",
 ) -> UtiasResult:
-    """Known-association EKF-SLAM on UTIAS MRCLAM robot ``robot`` (barcodes name landmarks)."""
+    """Known-association EKF-SLAM on UTIAS MRCLAM robot ``robot`` (barcodes name landmarks);
+    ``linearization`` as :class:`~jaxslam.ekf.EkfConfig` (``"fej"``: first-estimates Jacobians)."""
     from jaxslam.io.utias import load_utias, utias_sequence
 
     data = load_utias(folder, robot=robot)
     seq = utias_sequence(data, max_obs=8, decimate=decimate, t_end=t_end)
     L = data.landmarks.shape[0]
-    config = EkfConfig(capacity=L, motion="unicycle", association="known", init="all", gate=gate, sparse_steps=True)
+    config = EkfConfig(capacity=L, motion="unicycle", association="known", init="all", gate=gate, sparse_steps=True,
+                       linearization=linearization)  # fmt: skip
     params = EkfParams.from_std(q, s)
     st0 = init_state(jnp.asarray(seq.initial_pose), L)
     st, info = run_chunked(
@@ -241,7 +244,8 @@ class VictoriaResult:
         rmse_gps_m: RMSE of the laser trajectory against the GPS fixes after rigid alignment
             (the filter's frame starts at the origin; GPS is a rough reference with drop-outs).
         odometry_rmse_gps_m: the same for dead reckoning with the car model.
-        landmarks: landmarks in the final map; overflow: new landmarks refused by capacity.
+        landmarks: landmarks in the final map; overflow: new landmarks refused by capacity;
+            removed: tentative landmarks removed (``tentative_steps``).
         estimate_aligned, odometry_aligned, landmarks_aligned: (N, 2) positions moved into the GPS
             frame by the alignments that the two RMSE figures use.
     """
@@ -263,6 +267,7 @@ class VictoriaResult:
     estimate_aligned: np.ndarray
     odometry_aligned: np.ndarray
     landmarks_aligned: np.ndarray
+    removed: int = 0
 
 
 def _interp_xy(times, xy, t):
@@ -281,8 +286,13 @@ def run_victoria(
     new_landmark_threshold: float = 30.0,
     callback: Callable[[int], None] | None = None,
     chunk: int = 5000,
+    linearization: str = "standard",
+    tentative_steps: int = 0,
+    min_sightings: int = 2,
 ) -> VictoriaResult:
-    """Unknown-association (gated nearest neighbour) EKF-SLAM on the Victoria Park tree detections."""
+    """Unknown-association (gated nearest neighbour) EKF-SLAM on the Victoria Park tree detections;
+    ``linearization``, ``tentative_steps`` and ``min_sightings`` as :class:`~jaxslam.ekf.EkfConfig`
+    (landmark management: a detection not seen again is removed and its slot reused)."""
     from jaxslam.io.victoria import load_victoria, victoria_sequence
 
     data = load_victoria(folder)
@@ -292,6 +302,7 @@ def run_victoria(
     config = EkfConfig(
         capacity=capacity, motion="ackermann", association="nn", init="all", gate=gate,
         new_landmark_threshold=new_landmark_threshold, sparse_steps=True, geometry=geom,
+        linearization=linearization, tentative_steps=tentative_steps, min_sightings=min_sightings,
     )
     params = EkfParams.from_std(q, s)
     st0 = init_state(jnp.zeros(3), capacity)
@@ -311,6 +322,7 @@ def run_victoria(
         steps=int(seq.controls.shape[0]),
         landmarks=int(mask.sum()),
         overflow=int(info.n_overflow.sum()),
+        removed=int(info.n_removed.sum()),
         n_assoc=int(info.n_assoc.sum()),
         n_rejected=int(info.n_rejected.sum()),
         rmse_gps_m=ate_rmse(est_at_gps @ R_e.T + t_e, gps[:, 1:3]),

@@ -22,7 +22,7 @@ import numpy as np
 from jaxslam.errors import ConfigError
 from jaxslam.pipelines import _slam_frontend as frontend
 from jaxslam.pipelines._slam_loops import LoopConfig, loop_candidates, match_candidates
-from jaxslam.pipelines.slam_metrics import ate_se2, relations_error
+from jaxslam.pipelines.slam_metrics import ate_se2, between_poses, compose_poses, relations_error
 from jaxslam.registration.correlative import CorrelativeConfig, CorrelativeParams
 
 __all__ = ["SlamConfig", "SlamResult", "SlamPipeline", "IncrementalSlam", "frontend_config", "run_slam"]
@@ -151,24 +151,6 @@ class SlamResult:
         return out
 
 
-def _compose(a, b):
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack(
-        [a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
-         np.arctan2(np.sin(a[..., 2] + b[..., 2]), np.cos(a[..., 2] + b[..., 2]))], -1,
-    )
-
-
-def _between(a, b):
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    dt = b[..., 2] - a[..., 2]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(dt), np.cos(dt))], -1)
-
-
-# one compile per front-end configuration and chunk shape, shared by every run in the process
-_run_chunk = jax.jit(frontend.run, static_argnames="config")
-_init = jax.jit(frontend.init, static_argnames="config")
 
 
 def _chunk(X, a: int, C: int):
@@ -200,7 +182,7 @@ class IncrementalSlam:
         self.config, self.fcfg, self.params = config, fcfg, params
         pts, mask, ranges, odo = (np.asarray(v) for v in first)
         x0 = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
-        self.state = _init(fcfg, params, x0)
+        self.state = frontend.init_jit(fcfg, params, x0)
         self.fe_poses, self.is_key = [np.zeros((1, 3))], [np.ones(1, bool)]
         self.key_points, self.key_mask, self.key_ranges = [pts[None]], [mask[None]], [ranges[None]]
         self.estimates = np.zeros((1, 3))  # optimised keyframe poses so far
@@ -214,7 +196,7 @@ class IncrementalSlam:
         are real; ``rows`` = host ``(points, mask, ranges)`` of those ``k`` scans. Returns their
         front-end poses (k, 3)."""
         cfg = self.config
-        self.state, info = _run_chunk(self.state, x, self.params, self.fcfg)
+        self.state, info = frontend.run_chunk(self.state, x, self.params, self.fcfg)
         p, kf = np.asarray(info.pose)[:k], np.asarray(info.keyframe)[:k]
         self.fe_poses.append(p)
         self.is_key.append(kf)
@@ -224,7 +206,7 @@ class IncrementalSlam:
         kf_fe = self.keyframe_frontend_poses()
         # keyframes added since the last solve follow the front end from the last estimate
         est = self.estimates
-        new = _compose(est[-1], _between(kf_fe[len(est) - 1], kf_fe[len(est):]))
+        new = compose_poses(est[-1], between_poses(kf_fe[len(est) - 1], kf_fe[len(est):]))
         self.estimates = np.concatenate([est, new.reshape(-1, 3)])
         if cfg.loops == "search" and (len(self.estimates) - self.last_opt >= cfg.optimize_every or last):
             self.search()
@@ -263,7 +245,7 @@ class IncrementalSlam:
             return init
         K = kf_fe.shape[0]
         oi, oj = np.arange(K - 1), np.arange(1, K)
-        om = _between(kf_fe[:-1], kf_fe[1:])
+        om = between_poses(kf_fe[:-1], kf_fe[1:])
         info_o = np.diag(1.0 / np.square(self.config.odometry_sigma))
         info_l = np.diag(1.0 / np.square(self.config.loop_sigma))
         li = np.array([c for _, c, _, _ in loops], int).reshape(-1)
@@ -288,17 +270,17 @@ class IncrementalSlam:
         estimates = self._solve(self.estimates, kf_fe, self.loops) if self.loops else self.estimates
         S = fe.shape[0]
         owner = np.searchsorted(key, np.arange(S), side="right") - 1
-        poses = _compose(estimates[owner], _between(kf_fe[owner], fe))
+        poses = compose_poses(estimates[owner], between_poses(kf_fe[owner], fe))
         if origin is not None:
             o = np.asarray(origin, np.float64).reshape(3)
-            poses, fe, estimates = (_compose(o, v) for v in (poses, fe, estimates))
+            poses, fe, estimates = (compose_poses(o, v) for v in (poses, fe, estimates))
         grid = self._map(estimates, np.concatenate(self.key_ranges), angles) if build_map else None
         stamps = np.asarray(timestamps)[:S]
         loops = self.loops
         return SlamResult(
             poses=poses, frontend_poses=fe, timestamps=stamps, keyframes=key, keyframe_poses=estimates,
             odometry_edges=np.stack([np.arange(len(key) - 1), np.arange(1, len(key))], -1),
-            odometry_measurements=_between(kf_fe[:-1], kf_fe[1:]),
+            odometry_measurements=between_poses(kf_fe[:-1], kf_fe[1:]),
             loop_edges=np.array([(c, q) for q, c, _, _ in loops], int).reshape(-1, 2),
             loop_measurements=np.array([m for _, _, m, _ in loops]).reshape(-1, 3),
             loop_scores=np.array([s for *_, s in loops]), loops_tried=self.tried, grid=grid,

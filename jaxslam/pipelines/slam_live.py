@@ -28,12 +28,9 @@ from jaxslam.pipelines.slam import (
     IncrementalSlam,
     SlamConfig,
     SlamResult,
-    _between,
-    _init,
-    _run_chunk,
     frontend_config,
 )
-from jaxslam.pipelines.slam_metrics import ate_se2
+from jaxslam.pipelines.slam_metrics import ate_se2, between_poses
 from jaxslam.registration.correlative import CorrelativeParams
 
 __all__ = ["live_config", "bin_scan", "bin_bearings", "LiveSlam", "read_truth", "truth_metrics"]
@@ -134,9 +131,9 @@ class LiveSlam:
         a = bin_bearings(self.beams)
         pts = np.stack([3.0 * np.cos(a), 2.0 * np.sin(a)], -1)
         one = frontend.FrontEndInputs(jnp.asarray(pts), jnp.ones(self.beams, bool), jnp.zeros(3))
-        state = _init(self.fcfg, self.params, one)
+        state = frontend.init_jit(self.fcfg, self.params, one)
         x = frontend.FrontEndInputs(*(v[None] for v in one))
-        np.asarray(_run_chunk(state, x, self.params, self.fcfg)[1].pose)
+        np.asarray(frontend.run_chunk(state, x, self.params, self.fcfg)[1].pose)
         return time.perf_counter() - t
 
     def _read(self, q: queue.Queue, halt: threading.Event) -> None:
@@ -290,7 +287,7 @@ def truth_metrics(res: SlamResult, truth: np.ndarray) -> dict:
         return {"truth_rows": int(len(truth)), "truth_matched": 0}
     ref = np.stack([byscan[int(k)] for k in idx[keep]])
     est, fe = res.poses[keep], res.frontend_poses[keep]
-    d = _between(ref, est)
+    d = between_poses(ref, est)
     return {
         "truth_rows": int(len(truth)),
         "truth_matched": int(keep.sum()),

@@ -15,18 +15,32 @@ import numpy as np
 
 from jaxslam.errors import ConfigError
 
-__all__ = ["RelationsError", "poses_at_stamps", "relations_error", "align_se2", "ate_se2"]
+__all__ = [
+    "RelationsError", "poses_at_stamps", "relations_error", "align_se2", "ate_se2", "compose_poses",
+    "between_poses",
+]  # fmt: skip
 
 
 def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
-def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a^-1 b`` for (..., 3) ``[x, y, theta]``."""
+def compose_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a b`` for (..., 3) ``[x, y, theta]`` (host NumPy), the angle wrapped to (-pi, pi]."""
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    t = a[..., 2] + b[..., 2]
+    return np.stack(
+        [a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
+         np.arctan2(np.sin(t), np.cos(t))], -1,
+    )  # fmt: skip
+
+
+def between_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a^-1 b`` for (..., 3) ``[x, y, theta]`` (host NumPy), the angle wrapped to (-pi, pi]."""
     c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
     dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[..., 2] - a[..., 2])], -1)
+    dt = b[..., 2] - a[..., 2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(dt), np.cos(dt))], -1)
 
 
 class RelationsError(NamedTuple):
@@ -113,8 +127,8 @@ def relations_error(
     ok = in1 & in2
     if not ok.any():
         raise ConfigError("no relation falls inside the trajectory's time span")
-    est = _between(p1[ok], p2[ok])
-    e = _between(np.asarray(delta, np.float64)[ok], est)  # delta^-1 * (x1^-1 x2)
+    est = between_poses(p1[ok], p2[ok])
+    e = between_poses(np.asarray(delta, np.float64)[ok], est)  # delta^-1 * (x1^-1 x2)
     tr = np.hypot(e[:, 0], e[:, 1])
     rot = np.degrees(np.abs(_wrap(e[:, 2])))
     return RelationsError(

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float, Int
 
 from jaxslam.errors import ConfigError
+from jaxslam.numerics import safe_div, safe_sqrt
 
 __all__ = [
     "BIN_SIZES",
@@ -165,24 +166,14 @@ def hist_slices(cfg: FeatureConfig) -> list[slice]:
 # masked statistics (safe at empty masks and zero variance)
 
 
-def _safe_div(a, b):
-    ok = b != 0
-    return jnp.where(ok, a / jnp.where(ok, b, 1.0), 0.0)
-
-
-def _safe_sqrt(x):
-    ok = x > 0
-    return jnp.where(ok, jnp.sqrt(jnp.where(ok, x, 1.0)), 0.0)
-
-
 def _moments(x, w):
     n = jnp.sum(w)
-    mean = _safe_div(jnp.sum(w * x), n)
+    mean = safe_div(jnp.sum(w * x), n)
     d = (x - mean) * w
-    var = _safe_div(jnp.sum(d * d), n)
-    std = _safe_sqrt(var)
-    skew = _safe_div(_safe_div(jnp.sum(d**3), n), var * std)
-    kurt = _safe_div(_safe_div(jnp.sum(d**4), n), var * var)
+    var = safe_div(jnp.sum(d * d), n)
+    std = safe_sqrt(var)
+    skew = safe_div(safe_div(jnp.sum(d**3), n), var * std)
+    kurt = safe_div(safe_div(jnp.sum(d**4), n), var * var)
     return mean, std, skew, kurt
 
 
@@ -203,7 +194,7 @@ def _masked_min(x, w):
 
 
 def _norm(v):
-    return _safe_sqrt(jnp.sum(v * v, axis=-1))
+    return safe_sqrt(jnp.sum(v * v, axis=-1))
 
 
 def _histograms(r, w, cfg: FeatureConfig):
@@ -214,19 +205,19 @@ def _histograms(r, w, cfg: FeatureConfig):
         idx = jnp.floor(r / b + 1e-6).astype(jnp.int32)
         ok = (w > 0) & (r >= 0) & (r < cfg.hist_max) & (idx < n)
         h = jax.ops.segment_sum(ok.astype(r.dtype), jnp.clip(idx, 0, n - 1), num_segments=n)
-        hs.append(_safe_div(h, jnp.sum(h)))
+        hs.append(safe_div(h, jnp.sum(h)))
     return jnp.concatenate(hs)
 
 
 def _cov_eigs2(p, w):
     n = jnp.sum(w)
-    c = _safe_div(jnp.sum(p * w[:, None], axis=0), n)
+    c = safe_div(jnp.sum(p * w[:, None], axis=0), n)
     d = (p - c) * w[:, None]
-    sxx = _safe_div(jnp.sum(d[:, 0] ** 2), n)
-    syy = _safe_div(jnp.sum(d[:, 1] ** 2), n)
-    sxy = _safe_div(jnp.sum(d[:, 0] * d[:, 1]), n)
+    sxx = safe_div(jnp.sum(d[:, 0] ** 2), n)
+    syy = safe_div(jnp.sum(d[:, 1] ** 2), n)
+    sxy = safe_div(jnp.sum(d[:, 0] * d[:, 1]), n)
     tr, det = sxx + syy, sxx * syy - sxy * sxy
-    disc = _safe_sqrt(tr * tr / 4 - det)
+    disc = safe_sqrt(tr * tr / 4 - det)
     return c, tr / 2 + disc, jnp.maximum(tr / 2 - disc, 0.0), det
 
 
@@ -265,7 +256,7 @@ def scan_features_2d(
     pair = w[1:] * w[:-1]
     step = _norm(p[1:] - p[:-1])
     perimeter = jnp.sum(step * pair)
-    compact = _safe_div(4 * jnp.pi * area, (perimeter + 2 * cfg.max_range) ** 2)
+    compact = safe_div(4 * jnp.pi * area, (perimeter + 2 * cfg.max_range) ** 2)
     rmean, rstd, rskew, rkurt = _moments(r, w)
     rmed = _median(r, w)
     step_mean, step_std, _, _ = _moments(step, pair)
@@ -280,7 +271,7 @@ def scan_features_2d(
     trip = w[:-2] * w[1:-1] * w[2:]
     cross = jnp.abs((b - a)[:, 0] * (cc - a)[:, 1] - (b - a)[:, 1] * (cc - a)[:, 0])
     den = _norm(b - a) * _norm(cc - b) * _norm(cc - a)
-    curv = _safe_div(2.0 * cross, den)
+    curv = safe_div(2.0 * cross, den)
     k_mean, k_std, _, _ = _moments(curv, trip)
     f = jnp.stack(
         [
@@ -302,8 +293,8 @@ def scan_features_2d(
             dc_mean,
             dc_std,
             _norm(cen),
-            _safe_sqrt(det),
-            _safe_div(l2, l1),
+            safe_sqrt(det),
+            safe_div(l2, l1),
             k_mean,
             k_std,
             _masked_max(r, w),
@@ -340,27 +331,27 @@ def scan_features_3d(
     rmean, rstd, rskew, rkurt = _moments(r, w)
     zmean, zstd, zskew, zkurt = _moments(z, w)
     rho_mean, rho_std, _, _ = _moments(rho, w)
-    cen = _safe_div(jnp.sum(p, axis=0), n)
+    cen = safe_div(jnp.sum(p, axis=0), n)
     d = (points - cen[None, :]) * w[:, None]
     dc = _norm(d)
     dc_mean, dc_std, _, _ = _moments(dc, w)
-    cov = _safe_div(d.T @ d, n)
+    cov = safe_div(d.T @ d, n)
     ev = jnp.linalg.eigvalsh(cov)[::-1]
     ev = jnp.maximum(ev, 0.0)
-    sd = _safe_sqrt(ev)
-    lin = _safe_div(sd[0] - sd[1], sd[0])
-    pla = _safe_div(sd[1] - sd[2], sd[0])
-    sph = _safe_div(sd[2], sd[0])
+    sd = safe_sqrt(ev)
+    lin = safe_div(sd[0] - sd[1], sd[0])
+    pla = safe_div(sd[1] - sd[2], sd[0])
+    sph = safe_div(sd[2], sd[0])
     pair = w[1:] * w[:-1]
     step = _norm(points[1:] - points[:-1])
     st_mean, st_std, _, _ = _moments(step, pair)
 
     def band(lo, hi):
-        return _safe_div(jnp.sum(w * ((r >= lo) & (r < hi))), n)
+        return safe_div(jnp.sum(w * ((r >= lo) & (r < hi))), n)
 
     f = jnp.stack(
         [
-            4.0 / 3.0 * jnp.pi * _safe_div(jnp.sum(w * r**3), n),
+            4.0 / 3.0 * jnp.pi * safe_div(jnp.sum(w * r**3), n),
             rmean,
             rstd,
             rskew,
@@ -412,7 +403,7 @@ def batch_features_3d(
 def _corrcoef(a, b):
     am = a - jnp.mean(a)
     bm = b - jnp.mean(b)
-    return _safe_div(jnp.sum(am * bm), _safe_sqrt(jnp.sum(am * am) * jnp.sum(bm * bm)))
+    return safe_div(jnp.sum(am * bm), safe_sqrt(jnp.sum(am * am) * jnp.sum(bm * bm)))
 
 
 def pair_features(
@@ -438,7 +429,7 @@ def _standardize_blocks(hist, num_bins):
     for n in num_bins:
         h = hist[:, start : start + n]
         h = h - jnp.mean(h, axis=1, keepdims=True)
-        out.append(h * _safe_div(1.0, _safe_sqrt(jnp.sum(h * h, axis=1, keepdims=True))))
+        out.append(h * safe_div(1.0, safe_sqrt(jnp.sum(h * h, axis=1, keepdims=True))))
         start += n
     return jnp.concatenate(out, axis=1)
 

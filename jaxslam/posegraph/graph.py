@@ -26,6 +26,7 @@ import jaxlie
 import numpy as np
 
 from jaxslam._types import Array, Bool, Float, Int
+from jaxslam.errors import ConfigError
 
 __all__ = [
     "Between",
@@ -35,6 +36,7 @@ __all__ = [
     "Values",
     "bucket",
     "from_arrays",
+    "from_g2o",
     "poses_to_array",
     "poses_from_array",
     "graph_sizes",
@@ -204,7 +206,7 @@ def from_arrays(
     Np, Ep, Pp, Lp, Kp = cap(N), cap(E), cap(P), cap(L), cap(K)
     if capacity is not None:
         if capacity[0] < N or capacity[1] < E:
-            raise ValueError(f"capacity {capacity} smaller than the graph ({N} nodes, {E} edges)")
+            raise ConfigError(f"capacity {capacity} smaller than the graph ({N} nodes, {E} edges)")
         Np, Ep = max(Np, capacity[0]), max(Ep, capacity[1])
     ident = np.zeros((1, poses.shape[1]))
     if dim == 3:
@@ -274,3 +276,23 @@ def graph_sizes(graph: PoseGraph) -> dict[str, int]:
         "landmarks": int(np.sum(np.asarray(graph.landmark_mask))),
         "landmark_edges": int(np.sum(np.asarray(graph.points.mask))),
     }
+
+
+def from_g2o(data, *, anchor_sigma: float | None = 1e-4, capacity: tuple[int, int] | None = None,
+             dtype=np.float64) -> PoseGraph:
+    """The padded :class:`PoseGraph` of what :func:`jaxslam.io.g2o.read_g2o` read (a ``G2OData``:
+    the reader returns the file's contents, the pose-graph package builds its own structure).
+
+    Args:
+        data: the ``G2OData`` (poses, edges and the optional landmark part).
+        anchor_sigma: isotropic sigma of a prior on the lowest-id pose at its initial value (the
+            GTSAM reference convention); ``None`` adds no prior.
+        capacity: minimum padded (nodes, edges) (see :func:`from_arrays`).
+        dtype: float dtype of the graph's leaves.
+    """
+    return from_arrays(
+        poses=data.poses, edge_i=data.edge_i, edge_j=data.edge_j, edge_meas=data.edge_meas,
+        edge_info=data.edge_info, landmarks=data.landmarks, lm_pose=data.lm_pose,
+        lm_landmark=data.lm_landmark, lm_meas=data.lm_meas, lm_info=data.lm_info,
+        anchor_sigma=anchor_sigma, capacity=capacity, dtype=dtype,
+    )  # fmt: skip

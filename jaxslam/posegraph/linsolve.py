@@ -38,6 +38,8 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.sparse as sp
 
+from jaxslam.errors import ConfigError
+
 __all__ = ["sparse_solve", "dense_solve", "available_backends", "assemble_csc", "clear_cache"]
 
 try:  # pragma: no cover - depends on the environment
@@ -355,7 +357,7 @@ def sparse_solve(idx_list, blocks_list, diag, rhs, *, backend: str = "auto"):
     if backend == "dense" or (backend == "auto" and rhs.shape[-1] <= DENSE_MAX_UNKNOWNS):
         return dense_solve(idx_list, blocks_list, diag, rhs)
     if backend not in (*available_backends(), "auto"):
-        raise ValueError(f"linear solver {backend!r} not available; have {available_backends()}")
+        raise ConfigError(f"linear solver {backend!r} not available; have {available_backends()}")
     n = rhs.shape[-1]
     dtype = rhs.dtype
     # one operand: every pure_callback operand costs ~60-100 us of conversion per call (measured),

@@ -28,10 +28,7 @@ from jaxslam.registration.icp import (
     icp,
     icp_batch,
     identity_like,
-    lidar_config,
     prepare_target,
-    robust_weight,
-    scan_config,
     transform_points,
 )
 from jaxslam.registration.neighbors import (
@@ -49,13 +46,18 @@ from jaxslam.registration.odometry import (
     OdometryConfig,
     OdometryInfo,
     OdometryState,
-    carmen_odometry_config,
-    lidar_odometry_config,
     odometry_init,
     odometry_step,
     run_odometry,
 )
+from jaxslam.registration.presets import (
+    carmen_odometry_config,
+    lidar_config,
+    lidar_odometry_config,
+    scan_config,
+)
 from jaxslam.registration.voxel import Downsampled, voxel_downsample
+from jaxslam.robust import robust_weight
 
 __all__ = [
     "Cloud",

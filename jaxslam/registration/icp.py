@@ -36,6 +36,20 @@ import numpy as np
 
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
+from jaxslam.numerics import safe_norm
+from jaxslam.registration._band import band_match, band_segments, to_segments
+from jaxslam.registration._linalg import (
+    dof,
+    gicp_mahalanobis,
+    gicp_step,
+    gn_solve,
+    gn_step,
+    information,
+    kabsch,
+    normal_terms,
+    sum_all,
+    sym_matrix,
+)
 from jaxslam.registration.neighbors import (
     BruteForce,
     KDTree,
@@ -43,13 +57,11 @@ from jaxslam.registration.neighbors import (
     ScanWindow,
     SearchConfig,
     VoxelHash,
-    band_match,
-    band_segments,
     build_index,
     nearest,
-    to_segments,
 )
 from jaxslam.registration.normals import estimate_normals
+from jaxslam.robust import robust_weight
 
 __all__ = [
     "Cloud",
@@ -60,16 +72,13 @@ __all__ = [
     "prepare_target",
     "icp",
     "icp_batch",
-    "robust_weight",
     "transform_points",
     "normalize",
     "identity_like",
-    "lidar_config",
-    "scan_config",
 ]
 
 _METHODS = ("p2p", "p2plane", "gicp")
-_KERNELS = ("none", "huber", "cauchy", "geman_mcclure")
+_KERNELS = ("none", "huber", "cauchy", "geman_mcclure", "gm")  # jaxslam.robust, on m^2 with k in m
 
 
 class Cloud(NamedTuple):
@@ -222,89 +231,6 @@ class ICPResult(NamedTuple):
     degenerate: Bool[Array, ""]
 
 
-def lidar_config(
-    voxel_size: float = 0.25,
-    method: str = "p2plane",
-    max_correspondence_distance: float = 1.0,
-    **overrides,
-) -> ICPConfig:
-    """The tuned configuration for clouds downsampled with ``voxel_downsample(voxel_size)``.
-
-    Correspondences: a voxel hash with cells of ``voxel_size`` (at most 2 points per bucket: the
-    downsampled cloud has one point per cell), 3^d cells searched, so the nearest neighbour is
-    exact within ``voxel_size``. Normals: every point of the 2^d cells of ``4 * voxel_size``
-    around a point. This is the default of ``jaxslam icp``; on the KITTI pair it meets 2 cm /
-    0.05 deg.
-
-    ``method="gicp"`` reproduces small_gicp's GICP: exact nearest neighbours, as its KD-tree
-    gives them, for the correspondences (up to the maximum correspondence distance: farther
-    pairs are rejected anyway) and for the covariances of each point's 10 nearest points (at
-    any distance: the sparse far field of a LiDAR scan depends on it), ``gicp_epsilon`` 1e-3.
-    Both searches are SciPy KD-trees on the host (:class:`~jaxslam.registration.neighbors.KDTree`):
-    on the KITTI pair they are ~30x faster than the exact voxel-hash search
-    (``VoxelHash(exact=True)``, which stays available for accelerators and keeps the search
-    pure JAX inside the loop), and give small_gicp's result to 1e-9 m under its stopping
-    rule. ``params.max_correspondence_distance`` must not exceed the one given here (the
-    correspondence search looks no farther).
-    """
-    if method == "gicp":
-        searches = dict(
-            search=KDTree(radius=max_correspondence_distance), normal_search=KDTree(), normal_k=10
-        )
-    else:
-        searches = dict(
-            search=VoxelHash(cell_size=voxel_size, capacity=2, block=3),
-            normal_search=VoxelHash(cell_size=4 * voxel_size),
-        )
-    kw = dict(
-        method=method,
-        max_correspondence_distance=max_correspondence_distance,
-        max_iterations=30,
-        translation_eps=1e-4,
-        rotation_eps=1e-4,
-        **searches,
-    )
-    kw.update(overrides)
-    return ICPConfig(**kw)
-
-
-def scan_config(
-    num_beams: int,
-    angle_min: float,
-    angle_increment: float,
-    method: str = "p2plane",
-    max_correspondence_distance: float = 0.5,
-    half_width: int | None = None,
-    band: bool = True,
-    segment_beams: int = 15,
-    **overrides,
-) -> ICPConfig:
-    """The configuration for 2D scans ordered by beam angle (CARMEN, RPLIDAR after sorting).
-
-    Default: the band search in segments of ``segment_beams`` consecutive beams, each segment with
-    its own beam shift, comparing ``2 * half_width + 1`` beams (half_width 4); on 1024 Intel
-    pairs it is as accurate as the per-point projected window (``band=False``, half_width 8) and
-    faster (``benchmarks/icp.py``). ``segment_beams=0`` gives one band per pair (fastest, less
-    accurate near the sensor). PCA normals of 5 beams.
-    """
-    del num_beams
-    if half_width is None:
-        half_width = 4 if band else 8
-    win = ScanWindow(angle_min, angle_increment, half_width=half_width, band=band, segment_beams=segment_beams)
-    kw = dict(
-        method=method,
-        max_correspondence_distance=max_correspondence_distance,
-        search=win,
-        normal_search=ScanWindow(angle_min, angle_increment, half_width=2),
-        normal_k=5,
-        max_iterations=30,
-        translation_eps=1e-4,
-        rotation_eps=1e-4,
-    )
-    kw.update(overrides)
-    return ICPConfig(**kw)
-
-
 def identity_like(dim: int, dtype) -> jaxlie.SE2 | jaxlie.SE3:
     """Identity SE2 (dim 2) or SE3 (dim 3) of the given dtype."""
     g = jaxlie.SE2 if dim == 2 else jaxlie.SE3
@@ -334,31 +260,6 @@ def transform_points(T: jaxlie.SE2 | jaxlie.SE3, p: Float[Array, "N d"]) -> Floa
     return out
 
 
-def _safe_norm(d2):
-    pos = d2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, d2, 1.0)), 0.0)
-
-
-def robust_weight(kernel: str, e2: Float[Array, ...], scale) -> Float[Array, ...]:
-    """IRLS weight of a squared residual ``e2`` (m^2) for a kernel of scale ``scale`` (m).
-
-    ``huber``: ``min(1, k/|e|)``; ``cauchy``: ``1 / (1 + e^2/k^2)``; ``geman_mcclure``:
-    ``(k^2 / (k^2 + e^2))^2``; ``none``: 1. Gradient-safe at ``e = 0``.
-    """
-    k2 = scale * scale
-    if kernel == "none":
-        return jnp.ones_like(e2)
-    if kernel == "huber":
-        e = _safe_norm(e2)
-        big = e2 > k2
-        return jnp.where(big, scale / jnp.where(big, e, 1.0), 1.0)
-    if kernel == "cauchy":
-        return 1.0 / (1.0 + e2 / k2)
-    if kernel == "geman_mcclure":
-        return (k2 / (k2 + e2)) ** 2
-    raise ConfigError(f"unknown kernel {kernel!r}")
-
-
 def prepare_target(target: Cloud, config: ICPConfig) -> PreparedTarget:
     """Build the target's neighbour index (and normals for ``p2plane`` / ``gicp``) once."""
     target = Cloud(jnp.asarray(target.points), jnp.asarray(target.mask, bool))
@@ -381,228 +282,6 @@ def _cloud_normals(pts, mask, config: ICPConfig, index=None, differentiable=Fals
     )
 
 
-def _dof(dim: int) -> int:
-    return 3 if dim == 2 else 6
-
-
-def _jacobians(p: Float[Array, "N d"], n: Float[Array, "N d"] | None):
-    """Rows of d residual / d (v, w) for left perturbations: p2plane (N, k) or p2p (N, d, k)."""
-    dim = p.shape[-1]
-    if n is not None:
-        if dim == 2:
-            rot = p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0]
-            return jnp.concatenate([n, rot[:, None]], -1)
-        return jnp.concatenate([n, jnp.cross(p, n)], -1)
-    N = p.shape[0]
-    eye = jnp.broadcast_to(jnp.eye(dim, dtype=p.dtype), (N, dim, dim))
-    if dim == 2:
-        rot = jnp.stack([-p[:, 1], p[:, 0]], -1)[..., None]
-        return jnp.concatenate([eye, rot], -1)
-    z = jnp.zeros_like(p[:, 0])
-    x, y, w = p[:, 0], p[:, 1], p[:, 2]
-    # -[p]x
-    skew = jnp.stack(
-        [jnp.stack([z, w, -y], -1), jnp.stack([-w, z, x], -1), jnp.stack([y, -x, z], -1)], -2
-    )
-    return jnp.concatenate([eye, skew], -1)
-
-
-def _information(p, q, n, w, method: str, maha=None):
-    if method == "p2plane":
-        J = _jacobians(p, n)
-        return jnp.einsum("n,ni,nj->ij", w, J, J)
-    J = _jacobians(p, None)
-    if method == "gicp":
-        return jnp.einsum("n,nri,nrs,nsj->ij", w, J, maha, J)
-    return jnp.einsum("n,nri,nrj->ij", w, J, J)
-
-
-def _sym_inverse(C):
-    """Inverse of batched symmetric 2x2 / 3x3 matrices by the adjugate (N, d, d) (the sums of
-    plane covariances here are positive definite: no zero determinant)."""
-    if C.shape[-1] == 2:
-        a, b, d = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
-        det = a * d - b * b
-        M = jnp.stack([jnp.stack([d, -b], -1), jnp.stack([-b, a], -1)], -2)
-        return M / det[:, None, None]
-    adj, det = _adjugate3(C)
-    return adj / det[:, None, None]
-
-
-def _gicp_mahalanobis(nq, np_rot, eps):
-    """(C_q + R C_p R')^-1 with C = I - (1 - eps) n n' (zero normal: C = I), (N, d, d).
-    The sum's eigenvalues are at least 2 eps, so the inverse is always finite."""
-    d = nq.shape[-1]
-    a = 1.0 - eps
-    C = 2.0 * jnp.eye(d, dtype=nq.dtype) - a * (nq[:, :, None] * nq[:, None, :] + np_rot[:, :, None] * np_rot[:, None, :])
-    return _sym_inverse(C)
-
-
-def _kabsch(p, q, w, eps):
-    """Weighted rigid step T with T p ~ q; returns (T, ok)."""
-    dim = p.shape[-1]
-    sw = jnp.sum(w)
-    swp = jnp.where(sw > 0, sw, 1.0)
-    pm = jnp.sum(w[:, None] * p, 0) / swp
-    qm = jnp.sum(w[:, None] * q, 0) / swp
-    pc, qc = p - pm, q - qm
-    if dim == 2:
-        s = jnp.sum(w * (pc[:, 0] * qc[:, 1] - pc[:, 1] * qc[:, 0]))
-        c = jnp.sum(w * (pc[:, 0] * qc[:, 0] + pc[:, 1] * qc[:, 1]))
-        ok = (s * s + c * c) > 0
-        th = jnp.arctan2(jnp.where(ok, s, 0.0), jnp.where(ok, c, 1.0))
-        cth, sth = jnp.cos(th), jnp.sin(th)
-        t = qm - jnp.stack([cth * pm[0] - sth * pm[1], sth * pm[0] + cth * pm[1]])
-        T = jaxlie.SE2.from_rotation_and_translation(jaxlie.SO2.from_radians(th), t)
-        return T, ok
-    H = jnp.einsum("n,ni,nj->ij", w, pc, qc)
-    sv = jnp.linalg.svd(jax.lax.stop_gradient(H), compute_uv=False)
-    ok = sv[1] > eps * sv[0]
-    Hs = jnp.where(ok, H, jnp.eye(3, dtype=H.dtype) + jnp.diag(jnp.arange(3, dtype=H.dtype)))
-    U, _, Vt = jnp.linalg.svd(Hs)
-    V = Vt.T
-    dsign = jnp.sign(jnp.linalg.det(V @ U.T))
-    D = jnp.diag(jnp.stack([jnp.ones_like(dsign), jnp.ones_like(dsign), dsign]))
-    R = V @ D @ U.T
-    t = qm - R @ pm
-    T = jaxlie.SE3.from_rotation_and_translation(jaxlie.SO3.from_matrix(R), t)
-    return T, ok
-
-
-def _adjugate3(A):
-    """Adjugate and determinant of (..., 3, 3) matrices, from cross products of the rows."""
-    r0, r1, r2 = A[..., 0, :], A[..., 1, :], A[..., 2, :]
-    c0, c1, c2 = jnp.cross(r1, r2), jnp.cross(r2, r0), jnp.cross(r0, r1)
-    return jnp.stack([c0, c1, c2], -1), jnp.sum(r0 * c0, -1)
-
-
-def _solve3(A, b):
-    """3x3 solve by the adjugate (faster than LAPACK for many tiny systems)."""
-    adj, det = _adjugate3(A)
-    ok = det != 0
-    inv = adj / jnp.where(ok, det, 1.0)
-    return jnp.where(ok, inv @ b, jnp.nan)
-
-
-@functools.partial(jax.custom_jvp, nondiff_argnums=(1,))
-def _sum_all(terms, axes):
-    """Sums of several arrays in one variadic reduction: its fused loop computes the inputs of a
-    point once for all the sums (separate sums each recompute the band search's select chain on
-    the CPU). Differentiable: the tangent is the sum of the tangents (JAX's rule for a general
-    ``lax.reduce`` fails on terms that do not depend on the input)."""
-    zero = jnp.zeros((), terms[0].dtype)
-    return jax.lax.reduce(
-        tuple(terms), (zero,) * len(terms), lambda xs, ys: tuple(a + b for a, b in zip(xs, ys, strict=True)), axes
-    )
-
-
-@_sum_all.defjvp
-def _sum_all_jvp(axes, primals, tangents):
-    (terms,), (dterms,) = primals, tangents
-    return _sum_all(terms, axes), tuple(jnp.sum(d, axis=axes) for d in dterms)
-
-
-def _normal_terms(cols, r, w):
-    """The products whose sums are the normal equations: 6 (or 21) entries of H, then g."""
-    k = len(cols)
-    wc = [w * c for c in cols]
-    pairs = [(a, b) for a in range(k) for b in range(a, k)]
-    return pairs, tuple(wc[a] * cols[b] for a, b in pairs) + tuple(c * r for c in wc)
-
-
-def _sym_matrix(pairs, sums, k):
-    ent = dict(zip(pairs, sums[: len(pairs)], strict=True))
-    return jnp.stack([jnp.stack([ent[min(a, b), max(a, b)] for b in range(k)]) for a in range(k)])
-
-
-def _gn_solve(pairs, sums, k, dim):
-    """Gauss-Newton step from the sums of :func:`_normal_terms`: (exp(delta), ok)."""
-    H = _sym_matrix(pairs, sums, k)
-    g = jnp.stack(sums[len(pairs) : len(pairs) + k])
-    return _solve_step(H, g, k, dim)
-
-
-def _solve_step(H, g, k, dim):
-    """exp(-H^-1 g) (slightly damped), and whether the step is finite and H non-zero."""
-    scale = jnp.trace(H) / k
-    ok_scale = scale > 0
-    damp = jnp.where(ok_scale, scale, 1.0) * jnp.asarray(1e-12, H.dtype)
-    Hs = jnp.where(ok_scale, H, jnp.eye(k, dtype=H.dtype)) + damp * jnp.eye(k, dtype=H.dtype)
-    delta = -(_solve3(Hs, g) if k == 3 else jnp.linalg.solve(Hs, g))
-    ok = ok_scale & jnp.all(jnp.isfinite(delta))
-    delta = jnp.where(ok, delta, 0.0)
-    g_ = jaxlie.SE2 if dim == 2 else jaxlie.SE3
-    return g_.exp(delta), ok
-
-
-def _gn_step(p, q, n, w, dim, eps):
-    J = _jacobians(p, n)
-    r = jnp.sum(n * (p - q), -1)
-    # the 6 + 3 distinct entries as plain sums: under vmap, einsum here becomes batched tiny dots
-    # (or YNN reductions) that were most of a 2D iteration on the CPU
-    k = J.shape[-1]
-    pairs, terms = _normal_terms([J[:, a] for a in range(k)], r, w)
-    return _gn_solve(pairs, _sum_all(terms, (0,)), k, dim)
-
-
-def _jacobian_columns(p):
-    """Columns of the p2p Jacobian rows ``[I | -[p]x]`` (3D) or ``[I | perp(p)]`` (2D) as
-    lists of per-point arrays, with Python 0 / 1 where constant (folded when traced)."""
-    if p.shape[-1] == 2:
-        return [[1.0, 0.0], [0.0, 1.0], [-p[:, 1], p[:, 0]]]
-    x, y, z = p[:, 0], p[:, 1], p[:, 2]
-    eye = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-    return eye + [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
-
-
-def _mul(a, b):
-    if isinstance(a, float):
-        return 0.0 if a == 0.0 else (b if a == 1.0 else a * b)
-    if isinstance(b, float):
-        return _mul(b, a)
-    return a * b
-
-
-def _add(a, b):
-    if isinstance(a, float) and a == 0.0:
-        return b
-    if isinstance(b, float) and b == 0.0:
-        return a
-    return a + b
-
-
-def _gicp_step(p, q, maha, w, dim):
-    """Gauss-Newton step of GICP from per-point products summed in one variadic reduction
-    (batched (N, 3, 3) x (N, 3, 6) einsums are slow tiny dots on the CPU)."""
-    d = p.shape[-1]
-    cols = _jacobian_columns(p)
-    k = len(cols)
-    r = [p[:, a] - q[:, a] for a in range(d)]
-    m = [[maha[:, a, b] for b in range(d)] for a in range(d)]
-    mj = []  # M J column by column
-    for c in cols:
-        col = []
-        for a in range(d):
-            acc = 0.0
-            for b in range(d):
-                acc = _add(acc, _mul(c[b], m[a][b]))
-            col.append(acc)
-        mj.append(col)
-    pairs = [(a, b) for a in range(k) for b in range(a, k)]
-    terms = []
-    for a, b in pairs:
-        acc = 0.0
-        for i in range(d):
-            acc = _add(acc, _mul(cols[a][i], mj[b][i]))
-        terms.append(w * acc)
-    for a in range(k):
-        acc = 0.0
-        for i in range(d):
-            acc = _add(acc, _mul(mj[a][i], r[i]))
-        terms.append(w * acc)
-    return _gn_solve(pairs, _sum_all(tuple(terms), (0,)), k, dim)
-
-
 def _fused_band(config: ICPConfig, dim: int) -> bool:
     s = config.search
     return dim == 2 and config.method == "p2plane" and isinstance(s, ScanWindow) and s.band
@@ -613,9 +292,9 @@ def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, co
     pass over the (segment, beam) layout: transform, band match, residual, robust weight and the
     sums are computed per point without materialising (N, 2) arrays (3-4x faster per iteration
     on the CPU than matching, stacking and summing apart). Equal to :func:`_associate` +
-    :func:`_gn_step` up to summation order.
+    :func:`gn_step` up to summation order.
 
-    Returns (pairs, sums): the 6 entries of H and 3 of g (:func:`_normal_terms`), then the
+    Returns (pairs, sums): the 6 entries of H and 3 of g (:func:`normal_terms`), then the
     number of inliers and the sum of their squared point distances (differentiable with respect
     to the source points when ``points``: the matched points are then carried as well, two more
     selects per candidate, which the iterations do without).
@@ -644,10 +323,10 @@ def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, co
     inl = m.qmask & (m.d2 <= maxd2) & ((nx * nx + ny * ny) > 0)
     r = nx * xs + ny * ys - nq
     w = jnp.where(inl, robust_weight(config.kernel, r * r, params.kernel_scale), 0.0)
-    pairs, terms = _normal_terms([nx, ny, xs * ny - ys * nx], r, w)
+    pairs, terms = normal_terms([nx, ny, xs * ny - ys * nx], r, w)
     d2 = (xs - m.px) ** 2 + (ys - m.py) ** 2 if points else m.d2  # m.d2 carries no gradient
     extra = (inl.astype(x.dtype), jnp.where(inl, d2, 0.0))
-    return pairs, _sum_all(terms + extra, (0, 1))
+    return pairs, sum_all(terms + extra, (0, 1))
 
 
 def _step_size(T: jaxlie.SE2 | jaxlie.SE3):
@@ -691,7 +370,7 @@ def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: IC
     elif config.method == "gicp":
         R = T.rotation().as_matrix()
         ns_rot = sum(src_normals[:, k : k + 1] * R[:, k][None, :] for k in range(p.shape[-1]))
-        maha = _gicp_mahalanobis(n, ns_rot, config.gicp_epsilon)
+        maha = gicp_mahalanobis(n, ns_rot, config.gicp_epsilon)
         r = p - q
         e2 = jnp.einsum("na,nab,nb->n", r, maha, r)
     else:
@@ -730,7 +409,7 @@ def _setup(source, target, init, config: ICPConfig, params):
 
 def _eps_need(config: ICPConfig, dim: int, dt):
     eps = jnp.maximum(jnp.asarray(config.degeneracy_eps, dt), 100 * jnp.finfo(dt).eps)
-    need = _dof(dim) if config.method == "p2plane" else 3  # p2p, gicp: 3 points
+    need = dof(dim) if config.method == "p2plane" else 3  # p2p, gicp: 3 points
     return eps, need
 
 
@@ -742,17 +421,17 @@ def _update(pb: _Problem, T, config: ICPConfig):
     eps, need = _eps_need(config, dim, dt)
     if _fused_band(config, dim):
         pairs, sums = _band_p2plane_sums(source, target, T, params, config)
-        Ts, ok = _gn_solve(pairs, sums, 3, 2)
+        Ts, ok = gn_solve(pairs, sums, 3, 2)
         enough = sums[-2] >= need
     else:
         p, q, n, w, inl, maha = _associate(source, target, T, params, config, sn)
         enough = jnp.sum(inl) >= need
         if config.method == "p2p":
-            Ts, ok = _kabsch(p, q, w, eps)
+            Ts, ok = kabsch(p, q, w, eps)
         elif config.method == "gicp":
-            Ts, ok = _gicp_step(p, q, maha, w, dim)
+            Ts, ok = gicp_step(p, q, maha, w, dim)
         else:
-            Ts, ok = _gn_step(p, q, n, w, dim, eps)
+            Ts, ok = gn_step(p, q, n, w, dim, eps)
     ok = ok & enough
     Ts = type(Ts)(Ts.parameters().astype(dt))  # jaxlie may promote float32 under x64
     ident = identity_like(dim, dt)
@@ -797,17 +476,17 @@ def _finish(pb: _Problem, state: _LoopState, config: ICPConfig) -> ICPResult:
     nvalid = jnp.sum(source.mask)
     if _fused_band(config, dim):
         pairs, sums = _band_p2plane_sums(source, target, T, params, config, points=True)
-        info = _sym_matrix(pairs, sums, 3)
+        info = sym_matrix(pairs, sums, 3)
         ninl = jnp.round(sums[-2]).astype(jnp.int32)
         sum_d2 = sums[-1]
     else:
         p, q, n, w, inl, maha = _associate(source, target, T, params, config, sn)
-        info = _information(p, q, n, w, config.method, maha)
+        info = information(p, q, n, w, config.method, maha)
         ninl = jnp.sum(inl)
         sum_d2 = jnp.sum(jnp.where(inl, jnp.sum((p - q) ** 2, -1), 0.0))
     ev = jnp.linalg.eigvalsh(jax.lax.stop_gradient(info))
     rank_bad = ~(ev[0] > eps * ev[-1])
-    rmse = _safe_norm(sum_d2 / jnp.maximum(ninl, 1).astype(dt))
+    rmse = safe_norm(sum_d2 / jnp.maximum(ninl, 1).astype(dt))
     fitness = ninl.astype(dt) / jnp.maximum(nvalid, 1).astype(dt)
     degenerate = bad | rank_bad | (ninl < need)
     return ICPResult(

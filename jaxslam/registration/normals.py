@@ -12,17 +12,14 @@ import jax
 import jax.numpy as jnp
 
 from jaxslam._types import Array, Bool, Float
+from jaxslam.registration._dense import chunked
+from jaxslam.registration._voxel_hash import block_offsets, cell_coords, hash_cells, table_size
 from jaxslam.registration.neighbors import (
     NeighborIndex,
     ScanWindow,
     SearchConfig,
     VoxelHash,
-    _block_offsets,
-    _chunked,
-    _table_size,
     build_index,
-    cell_coords,
-    hash_cells,
     k_nearest,
 )
 
@@ -91,7 +88,7 @@ def _cell_block_covariance(pts, mask, search: VoxelHash):
     """
     m, d = pts.shape
     s = search.cell_size
-    t = _table_size(m, search.load)
+    t = table_size(m, search.load)
     cells = cell_coords(pts, s)
     rel = pts - (cells.astype(pts.dtype) + 0.5) * s
     pairs = [(a, b) for a in range(d) for b in range(a, d)]
@@ -101,7 +98,7 @@ def _cell_block_covariance(pts, mask, search: VoxelHash):
     )
     bkt = jnp.where(mask, hash_cells(cells, t), t)
     mom = jax.ops.segment_sum(feats.T, bkt, num_segments=t + 1)[:t].T  # (F, t)
-    offs = jnp.asarray(_block_offsets(d, 2))
+    offs = jnp.asarray(block_offsets(d, 2))
     ho = hash_cells(offs, 1 << 31).astype(jnp.uint32)
 
     def one(q):
@@ -128,7 +125,7 @@ def _cell_block_covariance(pts, mask, search: VoxelHash):
         )
         return cov, cnt
 
-    return _chunked(one, pts, search.chunk)
+    return chunked(one, pts, search.chunk)
 
 
 def _beam_normals(pts, mask, search: ScanWindow):

@@ -42,8 +42,6 @@ __all__ = [
     "odometry_init",
     "odometry_step",
     "run_odometry",
-    "carmen_odometry_config",
-    "lidar_odometry_config",
 ]
 
 
@@ -104,36 +102,6 @@ class OdometryConfig:
             raise ConfigError("OdometryConfig.scan_capacity and map_scans must be >= 1")
         if self.min_motion < 0:
             raise ConfigError("OdometryConfig.min_motion must be >= 0")
-
-
-def carmen_odometry_config(**overrides) -> OdometryConfig:
-    """Settings for 2D indoor laser logs (CARMEN, 180-361 beams, tens of metres)."""
-    kw = dict(
-        icp=ICPConfig(
-            method="p2plane",
-            kernel="geman_mcclure",
-            search=VoxelHash(cell_size=0.25, capacity=8, block=3),
-            normal_search=VoxelHash(cell_size=0.5),
-            max_iterations=30,
-            translation_eps=1e-4,
-            rotation_eps=1e-4,
-        ),
-        scan_voxel=0.05,
-        scan_capacity=400,
-        map_scans=20,
-        initial_threshold=1.0,
-        min_motion=0.05,
-        max_range=3.0,
-        min_threshold=0.2,
-        max_threshold=1.5,
-    )
-    kw.update(overrides)
-    return OdometryConfig(**kw)
-
-
-def lidar_odometry_config(**overrides) -> OdometryConfig:
-    """Settings for 3D spinning LiDAR (KITTI-like)."""
-    return OdometryConfig(**overrides)
 
 
 class OdometryState(NamedTuple):

@@ -94,14 +94,15 @@ def _cell_centre(m: OccupancyMap, col, row) -> np.ndarray:
     return np.stack([ox + c * lx - s * ly, oy + s * lx + c * ly], -1)
 
 
-def _blocked(m: OccupancyMap, unknown_occupied: bool = True) -> np.ndarray:
+def blocked_cells(m: OccupancyMap, unknown_occupied: bool = True) -> np.ndarray:
+    """(H, W) cells that stop a beam or a robot: occupied (and unknown unless told otherwise)."""
     d = np.asarray(m.data)
     return (d == OCCUPIED) | ((d == UNKNOWN) if unknown_occupied else False)
 
 
 def clearance_map(m: OccupancyMap, unknown_occupied: bool = True) -> np.ndarray:
     """(H, W) distance in metres from each cell centre to the nearest blocked cell (0 on them)."""
-    return ndimage.distance_transform_edt(~_blocked(m, unknown_occupied)) * m.resolution
+    return ndimage.distance_transform_edt(~blocked_cells(m, unknown_occupied)) * m.resolution
 
 
 def free_components(m: OccupancyMap) -> tuple[np.ndarray, int]:

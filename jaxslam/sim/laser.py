@@ -39,7 +39,7 @@ from jaxslam.errors import ConfigError, DataNotFoundError
 from jaxslam.io.mapserver import OccupancyMap
 from jaxslam.sim.gridworld import (
     People,
-    _blocked,
+    blocked_cells,
     choose_free_pose,
     clearance_map,
     generate_people,
@@ -207,7 +207,7 @@ class GridWorld(NamedTuple):
 
 def grid_world(m: OccupancyMap, unknown_occupied: bool = True, dtype=np.float32) -> GridWorld:
     """The kernels' pytree of a map (unknown cells stop beams unless ``unknown_occupied=False``)."""
-    blocked = _blocked(m, unknown_occupied)
+    blocked = blocked_cells(m, unknown_occupied)
     return GridWorld(
         jnp.asarray(blocked),
         jnp.asarray(clearance_map(m, unknown_occupied), dtype),

@@ -34,11 +34,11 @@ from jaxslam.tracking.gmphd import (
     PHDConfig,
     PHDInfo,
     PHDParams,
-    _info,
-    _log_kappa,
     finalize,
     gaussian_logpdf_inv,
     inv_logdet,
+    log_clutter_intensity,
+    phd_info,
     predict,
     scan_filter,
 )
@@ -172,7 +172,7 @@ def update_terms(
     S = symmetrize(HPH[None] + params.R[None, None] / ns[:, None, None, None])  # (C, J, d, d)
     Sinv, logdet = inv_logdet(S)
     logN = gaussian_logpdf_inv(zbar[:, None, :] - eta[None], Sinv, logdet)  # (C, J)
-    log_kappa = _log_kappa(params)
+    log_kappa = log_clutter_intensity(params)
     logGamma = -gam + n * jnp.log(gam)
     wj = jnp.where(pred.mask, pred.weights, 0.0)
     pos = pred.mask & (wj > 0)
@@ -238,7 +238,7 @@ def step(
         )
         pd = params.p_detect + params.occlusion * (pd_occ - params.p_detect)
     mix, loglik, parts, po, cd = update(pred, Z, Zmask, params, config, pd)
-    info = _info(
+    info = phd_info(
         mix,
         loglik,
         po,

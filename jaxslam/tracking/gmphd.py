@@ -466,7 +466,8 @@ def _finalize_selected(pred, row, comp, wsel, total, cell_zbar, cell_n, params, 
     return mix, prune_overflow, capped
 
 
-def _log_kappa(params: PHDParams):
+def log_clutter_intensity(params: PHDParams):
+    """log kappa: the clutter intensity (rate over area) of the uniform clutter model."""
     return jnp.log(params.clutter_rate) - jnp.log(params.clutter_area)
 
 
@@ -561,7 +562,8 @@ def _point_weights(pred, pd, Z, Zmask, params, config, keep):
     return w, loglik
 
 
-def _info(mix, loglik, po, cd, config, n_part=None, part_over=None, split_over=None):
+def phd_info(mix, loglik, po, cd, config, n_part=None, part_over=None, split_over=None):
+    """The step's :class:`PHDInfo` from the updated mixture (shared with the ET-GM-PHD)."""
     est = extract_states(mix, config.max_estimates, config.extract_threshold)
     zero = jnp.asarray(0, jnp.int32)
     return PHDInfo(
@@ -595,7 +597,7 @@ def step(
         slot = jnp.arange(pred.weights.shape[0])
         persist = (slot < J) | (slot >= J + B)
     mix, loglik, po, cd = update(pred, Z, Zmask, params, config, persist=persist)
-    return mix, _info(mix, loglik, po, cd, config)
+    return mix, phd_info(mix, loglik, po, cd, config)
 
 
 @partial(jax.jit, static_argnames=("config",))

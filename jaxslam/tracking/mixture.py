@@ -13,6 +13,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxslam._types import Array, Bool, Float, Int
+from jaxslam.errors import ConfigError
+from jaxslam.numerics import inv2x2_entries
 
 __all__ = [
     "GaussianMixture",
@@ -55,11 +57,6 @@ def mixture_cardinality(mix: GaussianMixture) -> Float[Array, ""]:
     return jnp.sum(jnp.where(mix.mask, mix.weights, 0.0))
 
 
-def _inv2(a, b, c, d):
-    det = a * d - b * c
-    return d / det, -b / det, -c / det, a / det
-
-
 def _mm2(x, y):
     """Product of 2x2 matrices given as (a, b, c, d) tuples of arrays (row-major)."""
     return (
@@ -76,17 +73,17 @@ def spd_inverse(P: Float[Array, "... n n"]) -> Float[Array, "... n n"]:
     LAPACK inverses of a hundred 4x4 covariances cost more than the rest of a merge step."""
     n = P.shape[-1]
     if n == 2:
-        i = _inv2(P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1])
+        i = inv2x2_entries(P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1])
         return jnp.stack([jnp.stack(i[:2], -1), jnp.stack(i[2:], -1)], -2)
     if n != 4:
         return jnp.linalg.inv(P)
     blk = lambda r, c: (P[..., r, c], P[..., r, c + 1], P[..., r + 1, c], P[..., r + 1, c + 1])  # noqa: E731
     A, B, C, D = blk(0, 0), blk(0, 2), blk(2, 0), blk(2, 2)
-    Ai = _inv2(*A)
+    Ai = inv2x2_entries(*A)
     AiB = _mm2(Ai, B)
     CAi = _mm2(C, Ai)
     Sc = tuple(d - e for d, e in zip(D, _mm2(C, AiB), strict=True))  # Schur complement D - C A^-1 B
-    Si = _inv2(*Sc)
+    Si = inv2x2_entries(*Sc)
     tr = tuple(-e for e in _mm2(AiB, Si))  # -A^-1 B S^-1
     bl = tuple(-e for e in _mm2(Si, CAi))  # -S^-1 C A^-1
     tl = tuple(a + e for a, e in zip(Ai, _mm2(_mm2(AiB, Si), CAi), strict=True))
@@ -160,7 +157,7 @@ def merge_cap(
             ws, ms, Pinv, mask, merge_threshold, max_weight, weights
         )
     else:
-        raise ValueError(f"merge rule must be 'table2' or 'running', got {rule!r}")
+        raise ConfigError(f"merge rule must be 'table2' or 'running', got {rule!r}")
 
     # moments of each merged group about its head, summed by one scatter-add
     # (``coef``: each member's share of the merged moments when it is not w_i / sum w)

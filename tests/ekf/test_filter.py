@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks.baselines.ekf_numpy import run_ekf
+from jaxslam.diagnostics import CompileCounter
 from jaxslam.ekf import EkfConfig, EkfParams, Measurements, init_state, run
 from jaxslam.errors import ConfigError
 from jaxslam.sim.worlds import CloisterScenario, simulate
@@ -73,11 +74,14 @@ def test_float32_follows_input(sim):
 def test_no_recompile_for_new_values(sim):
     cfg = EkfConfig(capacity=36, association="indexed")
     _run(sim, cfg)
-    before = run._cache_size()
     sim2 = jax.tree.map(np.asarray, simulate(jax.random.PRNGKey(11), SC))
     p2 = EkfParams.from_std(np.array(SC.q) * 2, SC.s)
-    _run(sim2, cfg, p2)
-    assert run._cache_size() == before
+    with CompileCounter() as c:
+        _run(sim2, cfg, p2)
+    assert c.count == 0
+    with CompileCounter() as c:  # the counter can fail: a new static config compiles again
+        _run(sim2, EkfConfig(capacity=36, association="indexed", gate=12.0), p2)
+    assert c.count >= 1
 
 
 def test_vmap_equals_loop(sim):

@@ -245,11 +245,11 @@ def test_fused_band_normal_equations_equal_numpy():
     """The fused 2D band pass (transform, band match, residual, weights, sums in one loop) gives
     the point-to-plane normal equations that NumPy builds from the matches ``band_match``
     returns (its correspondences are checked against a KD-tree in test_neighbors)."""
+    from jaxslam.registration._linalg import sym_matrix as _sym_matrix
     from jaxslam.registration.icp import (
         PreparedTarget,
         _band_p2plane_sums,
         _default_params,
-        _sym_matrix,
         prepare_target,
     )
     from jaxslam.registration.neighbors import band_match

@@ -332,7 +332,7 @@ def test_band_beyond_the_scan_edge_finds_nothing_there(segment_beams):
 
 
 def test_band_atan2_polynomial_matches_numpy():
-    from jaxslam.registration.neighbors import _atan2
+    from jaxslam.registration._band import atan2 as _atan2
 
     y = np.concatenate([RNG.normal(size=2000), [0.0, 0.0, 1.0, -1.0, 0.0, 1e-300, -3.0]])
     x = np.concatenate([RNG.normal(size=2000), [1.0, -1.0, 0.0, 0.0, 0.0, -1.0, -3.0]])
