@@ -88,14 +88,17 @@ def plot_trajectories(path: str | Path, trajectories: dict[str, np.ndarray], *, 
     """2D trajectories (name -> (N, >=2) array) and optional landmark sets (name -> (M, 2))."""
     fig, ax = plt.subplots(figsize=(7, 6))
     styles = ["-", "--", ":", "-."]
+    # one colour per series over the trajectories and the landmark sets together (matplotlib's
+    # line and scatter colour cycles are separate: a trajectory and a landmark set would share one)
+    colours = iter(plt.rcParams["axes.prop_cycle"].by_key()["color"] * 3)
     for k, (name, tr) in enumerate(trajectories.items()):
         tr = np.asarray(tr)
-        ax.plot(tr[:, 0], tr[:, 1], ls=styles[k % 4], lw=1, label=name)
+        ax.plot(tr[:, 0], tr[:, 1], ls=styles[k % 4], lw=1, label=name, color=next(colours))
     markers = ["+", "x", "o", "."]
     for k, (name, lm) in enumerate((landmarks or {}).items()):
         lm = np.asarray(lm)
         if lm.size:
-            ax.scatter(lm[:, 0], lm[:, 1], marker=markers[k % 4], s=25, label=name)
+            ax.scatter(lm[:, 0], lm[:, 1], marker=markers[k % 4], s=25, label=name, color=next(colours))
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -29,12 +29,16 @@ def plot_scans(
     ax.set_aspect("equal")
     ax.set_xlabel("x forward [m]")
     ax.set_ylabel("y left [m]")
-    ax.set_title(title or "RPLIDAR scans (sensor frame)")
+    import textwrap
+
+    ax.set_title("\n".join(textwrap.wrap(title or "RPLIDAR scans (sensor frame)", 60)), fontsize=10)
     if S:
         ax.legend(fontsize=7, markerscale=4)
-    ax2.plot(np.asarray(arrays["count"]), ".-")
+    counts = np.asarray(arrays["count"])
+    ax2.plot(counts, ".-", label="points per revolution")
     ax2.set_xlabel("scan")
     ax2.set_ylabel("points per revolution")
+    ax2.set_title(f"{S} revolutions, median {np.median(counts) if S else 0:.0f} points", fontsize=10)
     return save_figure(fig, path, dpi=110)
 
 
@@ -105,17 +109,21 @@ def plot_world(
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 5))
-    for a, b in segments:
-        ax.plot([a[0], b[0]], [a[1], b[1]], "k-")
+    for k, (a, b) in enumerate(segments):
+        ax.plot([a[0], b[0]], [a[1], b[1]], "k-", label="walls" if k == 0 else None)
     x, y, th = pose
-    ax.plot([x], [y], "r^")
+    ax.plot([x], [y], "r^", label="sensor")
     if arrays is not None and len(arrays["count"]):
         from jaxslam.io.rplidar import scans_to_padded
 
         pts, mask = scans_to_padded(arrays)
         p = pts[0][mask[0]]
         c, s = np.cos(th), np.sin(th)
-        ax.scatter(x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1], s=2, c="b")
+        ax.scatter(x + c * p[:, 0] - s * p[:, 1], y + s * p[:, 0] + c * p[:, 1], s=2, c="b",
+                   label=f"first scan ({p.shape[0]} points)")  # fmt: skip
     ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8, loc="best")
     ax.set_title("emulated world")
     return save_figure(fig, path, dpi=110)

@@ -78,18 +78,21 @@ def plot_loops(poses, query, match, accepted, correct=None, ax=None, title: str 
     if ax is None:
         fig, ax = plt.subplots(figsize=(5, 5))
     xy = np.asarray(poses)[:, :2]
-    ax.plot(xy[:, 0], xy[:, 1], "-", color="0.6", lw=0.8)
+    ax.plot(xy[:, 0], xy[:, 1], "-", color="0.6", lw=0.8, label="trajectory")
     q, m, a = np.asarray(query), np.asarray(match), np.asarray(accepted, bool)
     ok = np.ones_like(a) if correct is None else np.asarray(correct, bool)
-    for sel, col in ((a & ~ok, "tab:red"), (a & ok, "tab:green")):  # correct ones on top
-        for i, j in zip(q[sel], m[sel], strict=True):
+    names = ("false loops", "true loops") if correct is not None else (None, "loops")
+    for sel, col, name in ((a & ~ok, "tab:red", names[0]), (a & ok, "tab:green", names[1])):  # true on top
+        for k, (i, j) in enumerate(zip(q[sel], m[sel], strict=True)):
             ax.plot(
                 [xy[i, 0], xy[j, 0]],
                 [xy[i, 1], xy[j, 1]],
                 "-",
                 color=col,
                 lw=0.6 if col == "tab:red" else 1.2,
+                label=f"{name} ({int(sel.sum())})" if k == 0 else None,
             )
+    ax.legend(fontsize=8, loc="best")
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -44,9 +44,12 @@ def plot_before_after(
     Returns:
         The matplotlib figure (``None`` when written to ``path``).
     """
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharex=True, sharey=True)
+    xy_before = _xy(np.asarray(before, dtype=np.float64))
+    xy_after = _xy(np.asarray(after, dtype=np.float64))
+    moved = np.linalg.norm(xy_after - xy_before, axis=1)
     for ax, p, name in zip(axes, (before, after), ("initial", "optimised"), strict=True):
-        xy = _xy(np.asarray(p, dtype=np.float64))
+        xy = xy_before if p is before else xy_after
         if edge_i is not None and edge_j is not None:
             loop = np.abs(np.asarray(edge_i) - np.asarray(edge_j)) != 1
             seg = np.stack([xy[edge_i[loop]], xy[edge_j[loop]]], 1)
@@ -54,11 +57,17 @@ def plot_before_after(
                 from matplotlib.collections import LineCollection
 
                 ax.add_collection(LineCollection(seg, colors=(0.9, 0.3, 0.3, 0.15), linewidths=0.5))
-        ax.plot(xy[:, 0], xy[:, 1], "-", lw=0.7, color="tab:blue")
-        ax.set_title(name + (" (3D, principal-axes projection)" if p.shape[1] == 7 else ""))
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("m")
-        ax.set_ylabel("m")
+        if p is after:  # the initial trajectory under the optimised one: the change shows
+            ax.plot(xy_before[:, 0], xy_before[:, 1], "-", lw=0.5, color="0.75", label="initial")
+        ax.plot(xy[:, 0], xy[:, 1], "-", lw=0.7, color="tab:blue" if p is before else "tab:green",
+                label=name)  # fmt: skip
+        extra = f"; poses moved by up to {moved.max():.2f} m (median {np.median(moved):.2f})" if p is after else ""
+        ax.set_title(name + (" (3D, principal-axes projection)" if np.shape(p)[1] == 7 else "") + extra,
+                     fontsize=9)  # fmt: skip
+        ax.set_aspect("equal", adjustable="box")  # shared limits: the box adapts, not the data
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.legend(fontsize=8, loc="best")
     if title:
         fig.suptitle(title)
     if path is not None:
