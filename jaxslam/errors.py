@@ -12,6 +12,7 @@ __all__ = [
     "JaxSlamError",
     "DataFormatError",
     "DataNotFoundError",
+    "DataFileNotFoundError",
     "CheckpointError",
     "ConfigError",
     "ConvergenceError",
@@ -47,6 +48,20 @@ class DataFormatError(JaxSlamError, ValueError):
 
 class DataNotFoundError(JaxSlamError, FileNotFoundError):
     """A data file that a loader, test or benchmark needs is absent."""
+
+
+class DataFileNotFoundError(DataFormatError, DataNotFoundError):
+    """A file or folder that was named (on the command line, in a call) does not exist: the one
+    error for a missing input, at every reader and every CLI command.
+
+    Both a :class:`DataFormatError` (``path`` set, ``line`` None; the message is
+    ``"PATH: file does not exist"``) and a :class:`DataNotFoundError` (hence a
+    ``FileNotFoundError``). ``jaxslam.io.utias.DataFileNotFoundError`` is the same situation's
+    older name in the EKF loaders.
+    """
+
+    def __init__(self, path: str | Path, reason: str = "file does not exist"):
+        super().__init__(path, None, reason)
 
 
 class CheckpointError(DataFormatError):

@@ -81,13 +81,21 @@ def test_cli_help_lists_subcommands():
         assert cmd in out.stdout
 
 
-def test_summary_jsonable(tmp_path):
+def test_summary_jsonable(tmp_path, monkeypatch):
     import numpy as np
 
+    from jaxslam.cli import _common
     from jaxslam.cli._common import write_summary
 
-    p = write_summary(tmp_path, {"a": np.float32(1.5), "b": np.arange(3), "c": float("nan")})
+    monkeypatch.setattr(_common, "_started", None)  # outside a command (main() sets the clock)
+
+    p = write_summary(tmp_path, {"a": np.float32(1.5), "b": np.arange(3), "c": float("nan")},
+                      outputs=["x.png", ("y.npz", "checkpoint")])  # fmt: skip
     got = json.loads(p.read_text())
     peak = got.pop("peak_rss_mb")  # every summary says how much memory the run took
-    assert got == {"a": 1.5, "b": [0, 1, 2], "c": None}
     assert isinstance(peak, float) and peak > 10
+    # the keys every command's summary has (outside a command: no name, no options, no clock)
+    common = {k: got.pop(k) for k in ("command", "version", "inputs", "outputs", "time_s")}
+    assert common == {"command": None, "version": jaxslam.__version__, "inputs": {}, "time_s": None,
+                      "outputs": [{"path": "x.png", "kind": "picture"}, {"path": "y.npz", "kind": "checkpoint"}]}
+    assert got == {"a": 1.5, "b": [0, 1, 2], "c": None}

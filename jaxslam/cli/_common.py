@@ -1,4 +1,17 @@
-"""Helpers shared by the CLI subcommands: output folder, summary.json, progress bars, errors."""
+"""Helpers shared by the CLI subcommands: output folder, summary.json, progress bars, errors.
+
+The contract every subcommand keeps (tested for all of them in ``tests/cli/test_contract.py``):
+
+- ``--out DIR`` is a folder, created by :func:`prepare_out` only after the inputs were checked;
+  a folder whose ``summary.json`` was written by another command is refused (``ConfigError``)
+  unless ``--force`` is given; the same command may write into its own folder again.
+- :func:`write_summary` writes ``summary.json`` with the keys ``command``, ``version``, ``inputs``,
+  ``outputs`` (``[{"path": name relative to DIR, "kind": ...}]``: every file written, summary.json
+  excluded), ``time_s``, ``peak_rss_mb`` and the command's metrics, then prints the one closing
+  line ``jaxslam COMMAND: wrote N files to DIR (a, b, ...)``.
+- A missing input file is :class:`~jaxslam.errors.DataFileNotFoundError`, checked by
+  :func:`require_file` before JAX is imported.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +20,8 @@ import math
 import signal
 import sys
 import threading
+import time
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -14,14 +29,122 @@ import numpy as np
 
 from jaxslam.io.atomic import write_text_atomic
 
-__all__ = ["prepare_out", "write_summary", "progress", "fail", "to_jsonable", "StopOnInterrupt", "peak_rss_mb"]
+__all__ = [
+    "prepare_out",
+    "check_out",
+    "write_summary",
+    "outputs_list",
+    "require_file",
+    "command_name",
+    "remove_created_folders",
+    "contract_problems",
+    "progress",
+    "fail",
+    "to_jsonable",
+    "StopOnInterrupt",
+    "peak_rss_mb",
+]
+
+# file kind by suffix; a command names the kind itself where the suffix says too little
+_KINDS = {
+    ".png": "picture",
+    ".csv": "table",
+    ".tum": "trajectory",
+    ".g2o": "graph",
+    ".pgm": "map",
+    ".yaml": "map",
+    ".npz": "recording",
+    ".json": "data",
+    ".log": "log",
+}
+
+# folders created by prepare_out in this process (outermost first), removed again by
+# remove_created_folders when the command fails before writing anything into them
+_created: list[Path] = []
+# perf_counter() when main() dispatched the current command (None outside main)
+_started: float | None = None
+
+_NOT_ARGS = ("func", "out", "force", "command_name")
 
 
-def prepare_out(out: str | Path) -> Path:
-    """Create the output folder (and parents); return it as a Path."""
-    p = Path(out)
-    p.mkdir(parents=True, exist_ok=True)
+def command_name(args: Any = None) -> str | None:
+    """``"slam"``, ``"lidar record"``...: set on every subcommand's parser by :mod:`jaxslam.cli.main`."""
+    return getattr(args, "command_name", None)
+
+
+def start_command() -> None:
+    """Mark the start of a command (``time_s`` in its summary counts from here); forget folders."""
+    global _started
+    _started = time.perf_counter()
+    _created.clear()
+
+
+def require_file(path: str | Path | None, what: str = "file", *, folder: bool = False) -> Path | None:
+    """Check that an input exists (before anything heavy is imported); return it as a Path.
+
+    Raises:
+        DataFileNotFoundError: the file (or folder) does not exist.
+    """
+    from jaxslam.errors import DataFileNotFoundError
+
+    if path is None:
+        return None
+    p = Path(path)
+    ok = p.is_dir() if folder else p.exists()
+    if not ok:
+        raise DataFileNotFoundError(p, f"{what} does not exist")
     return p
+
+
+def check_out(out: str | Path, command: str | None = None, force: bool = False) -> Path:
+    """Refuse an output folder that cannot be written (a file, another command's folder) without
+    creating anything; return it as a Path.
+
+    Raises:
+        ConfigError: ``out`` is a file, or ``out/summary.json`` was written by another command and
+            ``force`` is False.
+    """
+    from jaxslam.errors import ConfigError
+
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"--out {p}: exists and is not a folder (--out takes a folder)")
+    summary = p / "summary.json"
+    if command is not None and not force and summary.is_file():
+        try:
+            other = json.loads(summary.read_text()).get("command")
+        except (OSError, ValueError, AttributeError):
+            other = None
+        if other != command:
+            who = f"`jaxslam {other}`" if other else "another command (summary.json names none)"
+            raise ConfigError(
+                f"--out {p}: the folder holds the outputs of {who}; choose another folder, or "
+                f"pass --force to let `jaxslam {command}` write into it"
+            )
+    return p
+
+
+def prepare_out(out: str | Path, args: Any = None) -> Path:
+    """Check (:func:`check_out`) and create the output folder (and parents); return it as a Path.
+
+    Call it once the inputs were read and checked, so that a failing command leaves no folder.
+    """
+    p = check_out(out, command_name(args), bool(getattr(args, "force", False)))
+    missing = [a for a in (p, *p.parents) if not a.exists()]
+    p.mkdir(parents=True, exist_ok=True)
+    _created.extend(reversed(missing))
+    return p
+
+
+def remove_created_folders() -> None:
+    """Remove the folders :func:`prepare_out` created for a command that then failed, where they
+    are still empty (innermost first; a folder holding anything is kept)."""
+    for d in reversed(_created):
+        try:
+            d.rmdir()
+        except OSError:
+            break  # not empty (or gone): keep it and its parents
+    _created.clear()
 
 
 def to_jsonable(x: Any) -> Any:
@@ -44,13 +167,102 @@ def to_jsonable(x: Any) -> Any:
     return x
 
 
-def write_summary(out: Path, summary: dict[str, Any]) -> Path:
-    """Write ``summary.json`` into ``out`` and print it; return its path."""
-    path = Path(out) / "summary.json"
-    data = to_jsonable({"peak_rss_mb": peak_rss_mb(), **summary})
+def outputs_list(outputs: Iterable[str | tuple[str, str]]) -> list[dict[str, str]]:
+    """``["map.pgm", ("scans.npz", "recording")]`` -> ``[{"path", "kind"}]`` (kind from the suffix
+    where not given)."""
+    rows = []
+    for o in outputs:
+        name, kind = (o, None) if isinstance(o, (str, Path)) else o
+        name = str(name)
+        rows.append({"path": name, "kind": kind or _KINDS.get(Path(name).suffix.lower(), "file")})
+    return rows
+
+
+def write_summary(
+    out: str | Path,
+    summary: dict[str, Any],
+    args: Any = None,
+    *,
+    inputs: dict[str, Any] | None = None,
+    outputs: Iterable[str | tuple[str, str]] = (),
+    note: str | None = None,
+) -> Path:
+    """Write ``summary.json`` into ``out`` and print the command's closing line; return its path.
+
+    Adds the keys every command's summary has: ``command`` and the options (``inputs``: every
+    parsed option but ``--out``/``--force``, updated with ``inputs``) from ``args``, ``version``,
+    ``outputs`` (the files written into ``out``, paths relative to it, summary.json excluded),
+    ``time_s`` (wall time since the command started, unless the command reports its own) and
+    ``peak_rss_mb``. ``note`` (the headline figures, a capacity that was hit) ends the closing line.
+    """
+    from jaxslam import __version__
+
+    out = Path(out)
+    path = out / "summary.json"
+    command = command_name(args)
+    opts = {} if args is None else {
+        k: v for k, v in vars(args).items()
+        if k not in _NOT_ARGS and not k.startswith("_") and k != "command" and not k.endswith("_command")
+    }  # fmt: skip
+    opts.update(inputs or {})
+    rows = outputs_list(outputs)
+    wall = None if _started is None else time.perf_counter() - _started
+    data = {
+        "command": command,
+        "version": __version__,
+        "inputs": opts,
+        "outputs": rows,
+        "time_s": wall,
+        "peak_rss_mb": peak_rss_mb(),
+    }
+    for k, v in summary.items():
+        if k in ("command", "version", "inputs", "outputs"):
+            raise ValueError(f"summary key {k!r} is set by write_summary")
+        if k != "time_s" or v is not None:
+            data[k] = v
+    data = to_jsonable(data)
     write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
-    print(json.dumps(data, sort_keys=True))
+    names = ", ".join(r["path"] for r in rows)
+    n = len(rows)
+    line = f"jaxslam {command or 'command'}: wrote {n} file{'' if n == 1 else 's'} to {out}"
+    line += f" ({names})" if names else ""
+    print(line + (f"; {note}" if note else ""), flush=True)
     return path
+
+
+_COMMON_KEYS = {"command": str, "version": str, "inputs": dict, "outputs": list, "time_s": (int, float),
+                "peak_rss_mb": (int, float)}  # fmt: skip
+
+
+def contract_problems(out: str | Path, command: str, others: Iterable[str] = ()) -> list[str]:
+    """What a command's output folder breaks of the contract (empty when it keeps it).
+
+    Checks ``out/summary.json``: the common keys and their types, ``command``, every listed output
+    a non-empty file, nothing else in the folder but summary.json and ``others`` (files that were
+    there before). The closing line is the caller's to check (it went to stdout).
+    """
+    out = Path(out)
+    try:
+        s = json.loads((out / "summary.json").read_text())
+    except (OSError, ValueError) as e:
+        return [f"summary.json unreadable: {e}"]
+    bad = [f"{k}: {s.get(k)!r} is not {t}" for k, t in _COMMON_KEYS.items() if not isinstance(s.get(k), t)]
+    if s.get("command") != command:
+        bad.append(f"command is {s.get('command')!r}, not {command!r}")
+    listed = []
+    for o in s.get("outputs") or []:
+        if not (isinstance(o, dict) and set(o) == {"path", "kind"} and o["kind"]):
+            bad.append(f"output entry {o!r} is not {{path, kind}}")
+            continue
+        listed.append(o["path"])
+        f = out / o["path"]
+        if not (f.is_file() and f.stat().st_size > 0):
+            bad.append(f"listed output {o['path']} is missing or empty")
+    if not listed:
+        bad.append("no outputs listed")
+    known = {*(Path(p).name for p in listed if not Path(p).is_absolute()), "summary.json", *others}
+    bad += [f"{f.name} is in the folder but not listed" for f in out.iterdir() if f.name not in known]
+    return bad
 
 
 def peak_rss_mb() -> float | None:

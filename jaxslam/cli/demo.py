@@ -38,22 +38,22 @@ def run(args) -> int:
         seed=args.seed, people=args.people, scans=args.scans,
         goal=None if args.goal is None else tuple(args.goal),
     )  # fmt: skip
-    out = prepare_out(args.out)
+    out = prepare_out(args.out, args)
     res = run_robot_demo(cfg, progress=lambda s: print(f"demo: {s}", file=sys.stderr, flush=True))
-    _write_files(out, res)
+    written = _write_files(out, res)
     png = plot_robot_demo(res, out / "demo.png")
-    summary = {**res.summary(), "pictures": [png.name, "map.png", "loops.png"]}
-    write_summary(out, summary)
-    print(
+    summary = res.summary()
+    note = (
         f"map IoU {summary['map_iou']:.3f}, ATE {summary['ate_m']:.3f} m, planned path "
-        f"{summary['path_length_m']:.2f} m, people OSPA {summary['ospa_m']:.3f} m, "
-        f"{summary['time_s']:.0f} s; wrote {png}"
+        f"{summary['path_length_m']:.2f} m, people OSPA {summary['ospa_m']:.3f} m"
     )
+    write_summary(out, summary, args, outputs=[png.name, *written], note=note)
     return 0
 
 
-def _write_files(out, res) -> None:
-    """The SLAM outputs as ``jaxslam slam`` writes them, plus the world, the truth, the path."""
+def _write_files(out, res) -> list:
+    """The SLAM outputs as ``jaxslam slam`` writes them, plus the world, the truth, the path;
+    returns their names (and kinds) for summary.json."""
     import numpy as np
 
     from jaxslam.cli.slam import _write_outputs
@@ -61,9 +61,10 @@ def _write_files(out, res) -> None:
     from jaxslam.io.mapserver import write_map
     from jaxslam.pipelines.slam_live import live_config
 
-    _write_outputs(out, res.slam, live_config())
+    written = _write_outputs(out, res.slam, live_config())
     w = res.world
     write_map(out / "world", w.data, w.resolution, w.origin)
+    written += [("world.pgm", "map"), ("world.yaml", "map")]
     period = res.metrics["scan_period_s"]
     k = np.arange(res.true_poses.shape[0])
     tables = {
@@ -74,3 +75,5 @@ def _write_files(out, res) -> None:
     for name, (header, rows, fmt) in tables.items():
         with atomic_path(out / name) as tmp:
             np.savetxt(tmp, rows, delimiter=",", header=header, comments="", fmt=fmt)
+    written += [("truth.csv", "trajectory"), ("path.csv", "path")]
+    return written

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from jaxslam.cli._common import fail, prepare_out, progress, write_summary
+from jaxslam.cli._common import prepare_out, progress, write_summary
 from jaxslam.errors import ConfigError
 
 
@@ -16,30 +16,74 @@ def register(sub) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", choices=["sim", "utias", "victoria"], default="sim")
+    p.add_argument(
+        "--dataset", choices=["sim", "utias", "victoria"], default="sim",
+        help="sim: Monte Carlo on the simulated cloister (NEES, RMSE); utias: UTIAS MRCLAM 1 "
+        "(Vicon truth); victoria: Victoria Park (GPS); real data from $JAXSLAM_DATA/ekf",
+    )  # fmt: skip
     p.add_argument("--robot", type=int, default=1, help="UTIAS robot number (1-5; 1 and 2 are shared)")
     p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs (sim)")
     p.add_argument("--steps", type=int, default=200, help="steps per simulated run")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated runs' noise")
     p.add_argument("--max-range", type=float, default=float("inf"), help="sensor range limit (sim), metres")
-    p.add_argument("--t-end", type=float, default=None, help="stop the real-data run at this time (s)")
+    p.add_argument("--t-end", type=float, default=None,
+                   help="stop the real-data run at this time (s); default: the whole log")
+    p.add_argument(
+        "--filter", choices=["fej", "standard"], default=None,
+        help="fej: first-estimates Jacobian EKF (consistent); standard: Jacobians at the current "
+        "estimate; default: fej for sim, standard for utias and victoria",
+    )  # fmt: skip
+    p.add_argument("--capacity", type=int, default=400,
+                   help="landmark slots (victoria); a run that fills them says so")  # fmt: skip
+    p.add_argument(
+        "--tentative-steps", type=int, default=200,
+        help="victoria: a tree detection not seen again within this many steps (44.5 per second) "
+        "is removed and its slot reused; 0 keeps every landmark",
+    )  # fmt: skip
     p.add_argument("--out", required=True, help="output folder")
 
 
 def run(args) -> int:
     if args.runs < 1:
-        return fail("--runs must be >= 1")
+        raise ConfigError(f"--runs must be >= 1, got {args.runs}")
     if args.steps < 1:
-        return fail("--steps must be >= 1")
-    out = prepare_out(args.out)
+        raise ConfigError(f"--steps must be >= 1, got {args.steps}")
+    if args.capacity < 1 or args.tentative_steps < 0:
+        raise ConfigError("--capacity must be >= 1 and --tentative-steps >= 0")
+    if args.filter is None:
+        args.filter = "fej" if args.dataset == "sim" else "standard"
     if args.dataset == "sim":
-        summary = run_sim(out, runs=args.runs, steps=args.steps, seed=args.seed, max_range=args.max_range)
+        summary, written = run_sim(args, runs=args.runs, steps=args.steps, seed=args.seed,
+                                   max_range=args.max_range)  # fmt: skip
     elif args.dataset == "utias":
-        summary = run_utias_cli(out, robot=args.robot, t_end=args.t_end)
+        summary, written = run_utias_cli(args, robot=args.robot, t_end=args.t_end)
     else:
-        summary = run_victoria_cli(out, t_end=args.t_end)
-    write_summary(out, summary)
+        summary, written = run_victoria_cli(args, t_end=args.t_end)
+    out = prepare_out(args.out, args)
+    write_summary(out, summary, args, outputs=written, note=_note(summary))
     return 0
+
+
+def _note(s: dict) -> str:
+    if s["dataset"] == "sim":
+        return (f"{s['filter']} filter: NEES in band {s['nees_in_band_fraction']:.2f} of steps, landmark RMSE "
+                f"{s['mean_landmark_rmse_m']:.3f} m over {s['runs']} runs")  # fmt: skip
+    if s["dataset"] == "utias":
+        return f"ATE {s['ate_m']:.2f} m (odometry {s['odometry_ate_m']:.2f} m), {s['landmarks']} landmarks"
+    over = f", LANDMARK CAPACITY HIT: {s['overflow']} new landmarks refused" if s.get("overflow") else ""
+    return (f"RMSE vs GPS {s['rmse_gps_m']:.2f} m, {s['landmarks']} landmarks, "
+            f"{s['removed_tentative']} tentative ones removed{over}")  # fmt: skip
+
+
+def _data_folder(*parts: str):
+    """A shared dataset folder, or DataFileNotFoundError naming where it was looked for."""
+    from jaxslam.data import data_path
+    from jaxslam.errors import DataFileNotFoundError, DataNotFoundError
+
+    try:
+        return data_path(*parts)
+    except DataNotFoundError as e:
+        raise DataFileNotFoundError("/".join(parts), f"dataset folder does not exist ({e})") from e
 
 
 def _monte_carlo_with_progress(key, runs: int, params, sc, cfg, batch_size: int = 32):
@@ -82,7 +126,7 @@ def _step_bar(desc: str):
     return bar, cb
 
 
-def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("inf")) -> dict:
+def run_sim(args, *, runs: int, steps: int, seed: int, max_range: float = float("inf")) -> tuple[dict, list]:
     import jax
     import numpy as np
 
@@ -100,8 +144,9 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
         sc = CloisterScenario(steps=steps, max_range=max_range)
     except ConfigError as e:
         raise ConfigError(f"invalid scenario: {e}") from e
+    out = prepare_out(args.out, args)
     params = EkfParams.from_std(sc.q, sc.s)
-    cfg = default_config(sc)
+    cfg = default_config(sc, linearization=args.filter)
     key = jax.random.PRNGKey(seed)
     st, info, sim = run_simulated(key, params, sc, cfg)
     lm, covs, mask = (np.asarray(a) for a in landmark_estimates(st))
@@ -115,6 +160,7 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
     plot_nees(out / "nees.png", avg, band, runs, frac)
     return {
         "dataset": "sim",
+        "filter": args.filter,
         "runs": runs,
         "steps": steps,
         "landmarks": int(st.n),
@@ -125,21 +171,21 @@ def run_sim(out, *, runs: int, steps: int, seed: int, max_range: float = float("
         "mean_final_position_error_m": float(np.mean(np.linalg.norm(np.asarray(mc.final_pose_error)[:, :2], axis=1))),
         "monte_carlo_time_s": elapsed,
         "monte_carlo_compile_s": compile_s,
-    }
+    }, ["ekf_map.png", "nees.png"]
 
 
-def run_utias_cli(out, *, robot: int, t_end) -> dict:
+def run_utias_cli(args, *, robot: int, t_end) -> tuple[dict, list]:
+    folder = _data_folder("ekf", "utias_mrclam", "MRCLAM_Dataset1")
     import jax
 
-    from jaxslam.data import data_path
     from jaxslam.pipelines.ekf_datasets import run_utias
     from jaxslam.plot.ekf import plot_trajectories
 
     jax.config.update("jax_enable_x64", True)
-    folder = data_path("ekf", "utias_mrclam", "MRCLAM_Dataset1")
     bar, cb = _step_bar(f"UTIAS robot {robot}")
-    r = run_utias(folder, robot, t_end=t_end, callback=cb, chunk=5000)
+    r = run_utias(folder, robot, t_end=t_end, callback=cb, chunk=5000, linearization=args.filter)
     bar.close()
+    out = prepare_out(args.out, args)
     plot_trajectories(
         out / "utias_trajectories.png",
         {"Vicon": r.truth, "EKF-SLAM": r.estimate, "dead reckoning": r.odometry},
@@ -148,6 +194,7 @@ def run_utias_cli(out, *, robot: int, t_end) -> dict:
     )
     return {
         "dataset": "utias",
+        "filter": args.filter,
         "robot": robot,
         "steps": r.steps,
         "landmarks": r.landmarks,
@@ -159,21 +206,23 @@ def run_utias_cli(out, *, robot: int, t_end) -> dict:
         "landmark_rmse_aligned_m": r.landmark_rmse_aligned_m,
         "n_assoc": r.n_assoc,
         "n_rejected": r.n_rejected,
-    }
+        "data": str(folder),
+    }, ["utias_trajectories.png"]
 
 
-def run_victoria_cli(out, *, t_end) -> dict:
+def run_victoria_cli(args, *, t_end) -> tuple[dict, list]:
+    folder = _data_folder("ekf", "victoria_park")
     import jax
 
-    from jaxslam.data import data_path
     from jaxslam.pipelines.ekf_datasets import run_victoria
     from jaxslam.plot.ekf import plot_trajectories
 
     jax.config.update("jax_enable_x64", True)
-    folder = data_path("ekf", "victoria_park")
     bar, cb = _step_bar("Victoria Park")
-    r = run_victoria(folder, t_end=t_end, callback=cb)
+    r = run_victoria(folder, t_end=t_end, callback=cb, capacity=args.capacity,
+                     tentative_steps=args.tentative_steps, linearization=args.filter)  # fmt: skip
     bar.close()
+    out = prepare_out(args.out, args)
     plot_trajectories(
         out / "victoria_trajectories.png",
         {"EKF-SLAM (aligned to GPS)": r.estimate_aligned, "dead reckoning (aligned)": r.odometry_aligned},
@@ -182,12 +231,17 @@ def run_victoria_cli(out, *, t_end) -> dict:
     )
     return {
         "dataset": "victoria",
+        "filter": args.filter,
         "steps": r.steps,
+        "capacity": args.capacity,
+        "tentative_steps": args.tentative_steps,
         "landmarks": r.landmarks,
         "overflow": r.overflow,
+        "removed_tentative": r.removed,
         "rmse_gps_m": r.rmse_gps_m,
         "odometry_rmse_gps_m": r.odometry_rmse_gps_m,
         "duration_s": r.duration_s,
         "n_assoc": r.n_assoc,
         "n_rejected": r.n_rejected,
-    }
+        "data": str(folder),
+    }, ["victoria_trajectories.png"]

@@ -28,8 +28,10 @@ def register(subparsers) -> None:
     p.add_argument(
         "--max-distance", type=float, default=1.0, help="max correspondence distance (m)"
     )
-    p.add_argument("--max-iterations", type=int, default=None)
-    p.add_argument("--kernel", choices=["none", "huber", "cauchy", "geman_mcclure"], default="none")
+    p.add_argument("--max-iterations", type=int, default=None,
+                   help="ICP iterations at most (default: the method's preset; 60 for p2p)")
+    p.add_argument("--kernel", choices=["none", "huber", "cauchy", "geman_mcclure"], default="none",
+                   help="robust kernel on the residuals")
     p.add_argument("--kernel-scale", type=float, default=1.0, help="robust kernel scale (m)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
@@ -55,6 +57,10 @@ def _prepare(points, voxel: float):
 def run(args: argparse.Namespace) -> int:
     import time
 
+    from jaxslam.cli._common import require_file
+
+    require_file(args.source, "source cloud")
+    require_file(args.target, "target cloud")
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the CLI is a host program: float64 like small_gicp
@@ -68,7 +74,6 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.voxel > 0 or not args.max_distance > 0:
         raise ConfigError("--voxel and --max-distance must be > 0")
-    out = prepare_out(args.out)
     src = read_point_cloud(args.source)
     tgt = read_point_cloud(args.target)
     if len(src) < 3 or len(tgt) < 3:
@@ -81,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.method == "p2p":
         over["max_iterations"] = 60
     cfg = lidar_config(args.voxel, args.method, args.max_distance, **over)
+    out = prepare_out(args.out, args)
     t0 = time.perf_counter()
     sp, sm, ns = _prepare(src.points, args.voxel)
     tp, tm, nt = _prepare(tgt.points, args.voxel)
@@ -114,5 +120,9 @@ def run(args: argparse.Namespace) -> int:
             "target_voxels": nt,
             "seconds_including_compile": elapsed,
         },
+        args,
+        outputs=["overlay.png"],
+        note=f"rmse {float(res.rmse):.4f} m, fitness {float(res.fitness):.3f}, "
+        f"{'converged' if bool(res.converged) else 'NOT converged'} in {int(res.iterations)} iterations",
     )
     return 0

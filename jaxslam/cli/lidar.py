@@ -21,12 +21,14 @@ def register(subparsers) -> None:
         default=0.0,
         help="byte corruption rate (drops rate/10, stalls, stale bytes)",
     )
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=int, default=0, help="seed of the scene and of the faults")
     e.add_argument("--no-delay", action="store_true", help="send as fast as the client reads")
-    e.add_argument("--max-packets", type=int, default=None)
+    e.add_argument("--max-packets", type=int, default=None,
+                   help="stop streaming after N measurement packets (default: no limit)")
     e.add_argument(
-        "--out", default=None, help="folder for summary.json and a PNG of the world on exit"
-    )
+        "--out", default=None,
+        help="folder for summary.json and world.png, written on exit (default: nothing is written)",
+    )  # fmt: skip
     e.add_argument(
         "--world", default=None, help="map_server WORLD.yaml: serve a moving robot's scans in it"
     )
@@ -57,18 +59,19 @@ def register(subparsers) -> None:
     )
     e.set_defaults(func=run_emulate)
 
-    r = sub.add_parser("record", help="record scans from a device into an .npz")
-    r.add_argument("--port", required=True)
-    r.add_argument("--baudrate", type=int, default=115200)
-    r.add_argument("--scans", type=int, default=10)
-    r.add_argument("--express", action="store_true")
+    r = sub.add_parser("record", help="record scans from a device into DIR/scans.npz")
+    r.add_argument("--port", required=True, help="serial port of the device (or the emulator's pty)")
+    r.add_argument("--baudrate", type=int, default=115200, help="serial speed (A1: 115200)")
+    r.add_argument("--scans", type=int, default=10, help="revolutions to record")
+    r.add_argument("--express", action="store_true", help="express scans (~720 samples per turn)")
     r.add_argument(
         "--extrapolate",
         action="store_true",
         help="express: decode a capsule whose successor was lost with the last angle step",
     )
-    r.add_argument("--motor", choices=["dtr", "pwm", "both", "none"], default="dtr")
-    r.add_argument("--timeout", type=float, default=2.0)
+    r.add_argument("--motor", choices=["dtr", "pwm", "both", "none"], default="dtr",
+                   help="how the motor is spun: DTR line (A1 adapter), PWM command, both, or not")
+    r.add_argument("--timeout", type=float, default=2.0, help="seconds without data that end a read")
     r.add_argument(
         "--reconnect",
         type=int,
@@ -77,22 +80,30 @@ def register(subparsers) -> None:
         help="after a disconnect or timeout, reopen the port up to N times (back-off 0.5 s, "
         "doubling to 8 s); what was recorded is kept either way",
     )
-    r.add_argument("--out", required=True, help="FILE.npz (summary.json and a PNG go beside it)")
+    r.add_argument(
+        "--out", required=True, help="output folder: scans.npz (the recording), scans.png, summary.json"
+    )
     r.set_defaults(func=run_record)
 
     y = sub.add_parser("replay", help="plot a recording")
-    y.add_argument("file")
-    y.add_argument("--out", required=True)
+    y.add_argument("file", help="a recording: the scans.npz of `lidar record`, or its folder")
+    y.add_argument("--out", required=True, help="output folder: scans.png, summary.json")
     y.set_defaults(func=run_replay)
 
-    c = sub.add_parser("calibrate", help="compare sensor readings with reference measurements")
-    c.add_argument("reference")
-    c.add_argument("--tol-angle", type=float, default=0.5, help="degrees")
-    c.add_argument("--tol-distance", type=float, default=5.0, help="millimetres")
+    c = sub.add_parser(
+        "calibrate", help="compare sensor readings with reference measurements",
+        description="REFERENCE is a comma-separated table with a header line, in one of two "
+        "layouts:\n  points: sensor_angle_deg,sensor_distance_mm,reference_angle_deg,"
+        "reference_distance_mm[,...]\n  sets:   sensor_angle_deg,distance_set1_mm,distance_set2_mm,"
+        "... (one object read at distances --step apart)",
+    )  # fmt: skip
+    c.add_argument("reference", help="calibration table (CSV; layouts above)")
+    c.add_argument("--tol-angle", type=float, default=0.5, help="angle tolerance, degrees")
+    c.add_argument("--tol-distance", type=float, default=5.0, help="distance tolerance, millimetres")
     c.add_argument(
         "--step", type=float, default=100.0, help="nominal step between distance sets (mm)"
     )
-    c.add_argument("--out", required=True)
+    c.add_argument("--out", required=True, help="output folder: the calibration plot, summary.json")
     c.set_defaults(func=run_calibrate)
 
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -102,6 +113,7 @@ def run_emulate(args: argparse.Namespace) -> int:
     import signal
     import sys
     import threading
+    from pathlib import Path
 
     from jaxslam.errors import ConfigError
     from jaxslam.io.rplidar_emulator import Faults, RPLidarEmulator
@@ -117,6 +129,14 @@ def run_emulate(args: argparse.Namespace) -> int:
     ] + (["--people"] if args.people else []) + (["--explore"] if args.explore else [])
     if args.world is None and needs_world:
         raise ConfigError(f"{', '.join(needs_world)} need --world (a map_server YAML)")
+    if args.explore and args.route is not None:
+        raise ConfigError("--route and --explore exclude each other")
+    from jaxslam.cli._common import require_file
+
+    require_file(args.world, "world map")
+    require_file(args.route, "route file")
+    if args.truth is not None and not Path(args.truth).resolve().parent.is_dir():
+        raise ConfigError(f"--truth {args.truth}: its folder does not exist")
     scene = None
     if args.world is not None:
         scene = _emulator_scene(args)
@@ -148,7 +168,7 @@ def run_emulate(args: argparse.Namespace) -> int:
         from jaxslam.cli._common import prepare_out, write_summary
         from jaxslam.plot.lidar import plot_world
 
-        out = prepare_out(args.out)
+        out = prepare_out(args.out, args)
         log = emu.log
         extra = {}
         if scene is None:
@@ -190,12 +210,28 @@ def run_emulate(args: argparse.Namespace) -> int:
                 "bytes_dropped": log.bytes_dropped,
                 "stalls": log.stalls,
                 "sessions": log.mode,
-                "png": str(png),
                 "error": repr(emu.error) if emu.error else None,
             },
+            args,
+            outputs=[png.name] + ([(_outside(out, args.truth), "trajectory")] if args.truth else []),
+            note=f"served {log.packets} packets",
         )
+    else:
+        print(f"jaxslam lidar emulate: served {emu.log.packets} packets; wrote nothing (no --out)"
+              + (f" but the truth file {args.truth}" if args.truth else ""), flush=True)  # fmt: skip
     print("emulator stopped", file=sys.stderr)
     return 0 if emu.error is None else 1
+
+
+def _outside(out, path) -> str:
+    """``path`` relative to ``out`` when inside it, else absolute (a file named by an option)."""
+    from pathlib import Path
+
+    p = Path(path).resolve()
+    try:
+        return str(p.relative_to(Path(out).resolve()))
+    except ValueError:
+        return str(p)
 
 
 def _emulator_scene(args: argparse.Namespace):
@@ -253,10 +289,11 @@ def run_record(args: argparse.Namespace) -> int:
         raise ConfigError(f"--scans must be >= 1, got {args.scans}")
     if args.reconnect < 0:
         raise ConfigError(f"--reconnect must be >= 0, got {args.reconnect}")
-    path = Path(args.out)
-    if path.suffix != ".npz":
-        path = path.with_suffix(".npz")
-    out = prepare_out(path.parent)
+    if Path(args.out).suffix == ".npz":
+        raise ConfigError(
+            f"--out {args.out}: --out takes a folder (the recording is written as DIR/scans.npz, "
+            f"beside scans.png and summary.json); e.g. --out {Path(args.out).with_suffix('')}"
+        )
     bar = progress(total=args.scans, desc="revolutions")
 
     def make_driver():
@@ -285,6 +322,8 @@ def run_record(args: argparse.Namespace) -> int:
     arr = scans_to_arrays(scans)
     from jaxslam.io.atomic import atomic_path
 
+    out = prepare_out(args.out, args)
+    path = out / "scans.npz"
     with atomic_path(path) as tmp:
         np.savez_compressed(
             tmp,
@@ -296,15 +335,11 @@ def run_record(args: argparse.Namespace) -> int:
             lost=np.array([s.lost for s in scans], np.int64),
             express=args.express,
         )
-    png = plot_scans(
-        arr, out / (path.stem + ".png"), title=f"{path.name}: {len(scans)} revolutions"
-    )
+    png = plot_scans(arr, out / "scans.png", title=f"{path.name}: {len(scans)} revolutions")
     info, health = rec.info, rec.health
     write_summary(
         out,
         {
-            "file": str(path),
-            "png": str(png),
             "scans": len(scans),
             "scans_requested": args.scans,
             "complete": rec.error is None and not rec.interrupted,
@@ -320,6 +355,11 @@ def run_record(args: argparse.Namespace) -> int:
             "express": args.express,
             **{k: st.get(k, 0) for k in _RECORD_STATS},
         },
+        args,
+        outputs=[(path.name, "recording"), png.name],
+        note=f"{len(scans)} of {args.scans} revolutions"
+        + ("" if rec.error is None else f", stopped by {type(rec.error).__name__}")
+        + (", interrupted" if rec.interrupted else ""),
     )
     if rec.error is not None:
         raise rec.error
@@ -327,15 +367,15 @@ def run_record(args: argparse.Namespace) -> int:
 
 
 def _load_recording(file: str) -> dict:
-    from pathlib import Path
 
     import numpy as np
 
+    from jaxslam.cli._common import require_file
     from jaxslam.errors import DataFormatError
 
-    p = Path(file)
-    if not p.exists():
-        raise DataFormatError(p, None, "file not found")
+    p = require_file(file, "recording")
+    if p.is_dir():  # the folder of `lidar record`
+        p = require_file(p / "scans.npz", "recording")
     try:
         # allow_pickle=False: loading a recording never runs code from the file
         with np.load(p, allow_pickle=False) as z:
@@ -363,42 +403,45 @@ def _load_recording(file: str) -> dict:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.cli._common import prepare_out, require_file, write_summary
+
+    require_file(args.file, "recording")  # before the heavy imports
     from jaxslam.io.rplidar import scans_to_padded
     from jaxslam.plot.lidar import plot_scans
 
     arr = _load_recording(args.file)
-    out = prepare_out(args.out)
+    out = prepare_out(args.out, args)
     png = plot_scans(arr, out / "scans.png", title=args.file)
     _, mask = scans_to_padded(arr)
     write_summary(
         out,
         {
-            "file": args.file,
-            "png": str(png),
             "scans": int(arr["count"].shape[0]),
             "points": int(arr["count"].sum()),
             "valid_points": int(mask.sum()),
             "dropped_packets": int(arr["dropped_packets"]),
             "dropped_bytes": int(arr["dropped_bytes"]),
         },
+        args,
+        outputs=[png.name],
+        note=f"{int(arr['count'].shape[0])} revolutions, {int(mask.sum())} valid points",
     )
     return 0
 
 
 def run_calibrate(args: argparse.Namespace) -> int:
-    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.cli._common import prepare_out, require_file, write_summary
+
+    require_file(args.reference, "calibration table")
     from jaxslam.io.rplidar import calibration_report, read_calibration_csv
     from jaxslam.plot.lidar import plot_calibration, plot_sets
 
     cols = read_calibration_csv(args.reference)
     rep = calibration_report(cols, args.tol_angle, args.tol_distance, args.step)
-    out = prepare_out(args.out)
+    out = prepare_out(args.out, args)
     if rep["layout"] == "points":
         png = plot_calibration(rep, out / "calibration.png")
     else:
         png = plot_sets(rep, out / "calibration_sets.png")
-    rep["png"] = str(png)
-    rep["reference"] = args.reference
-    write_summary(out, rep)
+    write_summary(out, rep, args, outputs=[png.name], note=f"{rep['layout']} layout")
     return 0

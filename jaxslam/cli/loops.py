@@ -19,7 +19,8 @@ def register(subparsers) -> None:
         description=__doc__,
     )
     p.add_argument("log", help="CARMEN log file, or a name of the shared logs (e.g. intel, aces)")
-    p.add_argument("--method", choices=("scancontext", "adaboost"), default="scancontext")
+    p.add_argument("--method", choices=("scancontext", "adaboost"), default="scancontext",
+                   help="Scan Context descriptors, or AdaBoost on scan-pair features (trained on --train)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--gt-dist", type=float, default=2.0, help="ground-truth loop radius, m")
     p.add_argument("--exclude-recent", type=int, default=50, help="frames a query may not match")
@@ -31,9 +32,10 @@ def register(subparsers) -> None:
         "at or above, default 0.5)",
     )
     p.add_argument("--max-range", type=float, default=20.0, help="descriptor / feature radius, m")
-    p.add_argument("--num-candidates", type=int, default=10)
+    p.add_argument("--num-candidates", type=int, default=10,
+                   help="scancontext: ring-key nearest neighbours checked per query")
     p.add_argument("--fast", action="store_true", help="sector-key pre-alignment search")
-    p.add_argument("--max-scans", type=int, default=None, help="read only the first scans")
+    p.add_argument("--max-scans", type=int, default=None, help="read only the first N scans (default: all)")
     p.add_argument("--stride", type=int, default=1, help="adaboost: use every k-th scan")
     p.add_argument(
         "--train",
@@ -47,7 +49,7 @@ def register(subparsers) -> None:
 
 def _resolve_log(name: str) -> Path:
     from jaxslam.data import data_path
-    from jaxslam.errors import DataNotFoundError
+    from jaxslam.errors import DataFileNotFoundError, DataNotFoundError
 
     p = Path(name)
     if p.exists():
@@ -57,10 +59,11 @@ def _resolve_log(name: str) -> Path:
             return data_path("lidar", "carmen2d", cand)
         except DataNotFoundError:
             continue
-    raise DataNotFoundError(f"no such log: {name} (neither a file nor a shared CARMEN log name)")
+    raise DataFileNotFoundError(name, "log does not exist (neither a file nor a shared CARMEN log name)")
 
 
 def run(args) -> int:
+    path = _resolve_log(args.log)  # a missing log answers before the heavy imports
     import numpy as np
 
     from jaxslam.cli._common import prepare_out, write_summary
@@ -76,9 +79,18 @@ def run(args) -> int:
         raise ConfigError(
             "need --gt-dist > 0, --exclude-recent >= 0, --stride >= 1, --max-range > 0"
         )
-    out = prepare_out(args.out)
-    path = _resolve_log(args.log)
+    names = None
+    if args.method == "adaboost":
+        names = (
+            args.train
+            if args.train is not None
+            else [n for n in _DEFAULT_TRAIN if n not in Path(path).name]
+        )
+        if not names:
+            raise ConfigError("no training logs left for adaboost (pass --train LOG ...)")
+        train_paths = [_resolve_log(n) for n in names]
     log = read_carmen(path, max_scans=args.max_scans)
+    out = prepare_out(args.out, args)
     poses = log.poses
     summary = {
         "log": str(path),
@@ -121,16 +133,9 @@ def run(args) -> int:
         fcfg = F.FeatureConfig(
             max_range=max(args.max_range, 30.0), hist_max=max(args.max_range, 30.0)
         )
-        names = (
-            args.train
-            if args.train is not None
-            else [n for n in _DEFAULT_TRAIN if n not in Path(path).name]
-        )
-        if not names:
-            raise ConfigError("no training logs left for adaboost (pass --train LOG ...)")
         train = []
-        for n in names:
-            tl = read_carmen(_resolve_log(n))  # any beam count: features are per-scan statistics
+        for n in train_paths:
+            tl = read_carmen(n)  # any beam count: features are per-scan statistics
             train.append((tl.ranges, tl.angles, tl.poses))
         clf = LP.train_adaboost(
             train,
@@ -204,5 +209,7 @@ def run(args) -> int:
         accepted=int(np.sum(res.accepted)),
         accepted_correct=int(np.sum(res.accepted & correct)),
     )
-    write_summary(out, summary)
+    written = ["pr.png", "loops.png", "loops.csv"] + (["roc.png"] if args.method == "adaboost" else [])
+    note = f"{summary['accepted']} loops accepted ({summary['accepted_correct']} correct), F1 max {summary['f1_max']:.3f}"
+    write_summary(out, summary, args, outputs=written, note=note)
     return 0

@@ -21,7 +21,7 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     p = subparsers.add_parser("odometry", help="ICP odometry over a CARMEN log or KITTI scans")
     p.add_argument("log", help="CARMEN log (.log / .log.gz) or a folder of KITTI .bin scans")
-    p.add_argument("--max-scans", type=int, default=None)
+    p.add_argument("--max-scans", type=int, default=None, help="use only the first N scans (default: all)")
     p.add_argument("--chunk", type=int, default=100, help="scans per compiled lax.scan call")
     p.add_argument(
         "--times",
@@ -123,6 +123,10 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
+    from jaxslam.cli._common import require_file
+
+    require_file(args.log, "log or scan folder")
+    require_file(args.times, "times file")
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -141,8 +145,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.chunk < 1 or (args.max_scans is not None and args.max_scans < 1):
         raise ConfigError("--chunk and --max-scans must be >= 1")
-    out = prepare_out(args.out)
     pts, mask, stamps, ref, is2d, stamp_source = _load(args.log, args.max_scans, args.times)
+    out = prepare_out(args.out, args)
     S = pts.shape[0]
     cfg = carmen_odometry_config() if is2d else lidar_odometry_config()
     dim = pts.shape[-1]
@@ -193,7 +197,6 @@ def run(args: argparse.Namespace) -> int:
         "converged_fraction": float(np.mean(np.concatenate([i["converged"] for i in infos]))),
         "median_fitness": float(np.median(np.concatenate([i["fitness"] for i in infos]))),
         "final_threshold_m": float(infos[-1]["threshold"][-1]),
-        "trajectory": str(out / "trajectory.tum"),
         "timestamps": stamp_source,
     }
     ref_xy = None
@@ -215,7 +218,10 @@ def run(args: argparse.Namespace) -> int:
                 reference="corrected poses of the log (evaluation only)",
             )
     plot_trajectory(T4[:, :2, 3], out / "trajectory.png", ref_xy, title=f"ICP odometry: {S} scans")
-    write_summary(out, summary)
+    note = f"{S} scans, {S / elapsed:.1f} scans/s"
+    if "rpe_translation_median_m" in summary:
+        note += f", RPE median {summary['rpe_translation_median_m']:.3f} m"
+    write_summary(out, summary, args, outputs=["trajectory.tum", "trajectory.png"], note=note)
     if stamp_source == FRAME_INDEX:
         print(f"jaxslam odometry: note: timestamps are the {FRAME_INDEX}", file=sys.stderr)
     return 0

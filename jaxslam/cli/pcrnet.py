@@ -29,8 +29,9 @@ def register(subparsers) -> None:
     t.add_argument(
         "--steps", type=int, default=None, help="optimiser steps (default: the width's preset)"
     )
-    t.add_argument("--width", choices=["tiny", "small", "full"], default="small")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--width", choices=["tiny", "small", "full"], default="small",
+                   help="network size preset (tiny: seconds on a CPU; full: the paper's widths)")
+    t.add_argument("--seed", type=int, default=0, help="seed of the weights and training pairs")
     t.add_argument(
         "--points", type=int, default=None, help="points per cloud (default: the preset's)"
     )
@@ -67,7 +68,6 @@ def run_train(args: argparse.Namespace) -> int:
     from jaxslam.registration.learned import pcrnet_config, save_checkpoint, train, train_config
 
     _check_positive(steps=args.steps, points=args.points)
-    out = prepare_out(args.out)
     model = pcrnet_config(args.width)
     cfg = train_config(args.width, args.steps)
     if args.points is not None:
@@ -86,9 +86,11 @@ def run_train(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "num_points": cfg.pairs.num_points,
     }
+    out = prepare_out(args.out, args)
     save_checkpoint(out / "checkpoint.npz", result.params, model, summary)
     _plot_losses(result, out / "loss_curve.png")
-    write_summary(out, summary)
+    write_summary(out, summary, args, outputs=[("checkpoint.npz", "checkpoint"), "loss_curve.png"],
+                  note=f"{summary.get('steps')} steps" + (", interrupted" if summary.get("interrupted") else ""))
     return 0
 
 
@@ -106,7 +108,9 @@ def _real_clouds() -> dict:
 def run_eval(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.cli._common import prepare_out, require_file, write_summary
+
+    require_file(args.checkpoint, "checkpoint")
     from jaxslam.registration.learned import (
         PairConfig,
         evaluate_pcrnet,
@@ -117,7 +121,6 @@ def run_eval(args: argparse.Namespace) -> int:
     )
 
     _check_positive(pairs=args.pairs, points=args.points)
-    out = prepare_out(args.out)
     trained_here = None
     if args.checkpoint is not None:
         ck = load_checkpoint(args.checkpoint)
@@ -145,8 +148,10 @@ def run_eval(args: argparse.Namespace) -> int:
     summary = evaluation.summary()
     summary["checkpoint"] = args.checkpoint
     summary["trained_here"] = trained_here
+    out = prepare_out(args.out, args)
     _plot_errors(evaluation, out / "errors.png")
-    write_summary(out, summary)
+    write_summary(out, summary, args, outputs=["errors.png"],
+                  note=f"{len(evaluation.tables)} datasets, table above")
     return 0
 
 

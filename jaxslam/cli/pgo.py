@@ -22,12 +22,13 @@ def register(subparsers) -> None:
         epilog="Exit status: 0 converged (the stopping rule was met); 1 the solver stopped at "
         "--max-iterations or at its damping limit first (the outputs are written and hold the best "
         "estimate reached; summary.json names the reason in 'result'); 2 bad input (file, options); "
-        "3 the cost or the linear system became non-finite. Example: jaxslam pgo "
-        "$JAXSLAM_DATA/posegraph/se-sync/intel.g2o --out pgo_intel",
+        "3 the cost or the linear system became non-finite.",
     )
     p.add_argument("file", help="g2o or TORO file (VERTEX_SE2/EDGE_SE2, SE3:QUAT, EDGE2/EDGE3 ...)")
-    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax")
-    p.add_argument("--method", choices=("lm", "gn"), default="lm")
+    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax",
+                   help="jax: this library's sparse solver; gtsam: GTSAM's optimiser on the same graph")
+    p.add_argument("--method", choices=("lm", "gn"), default="lm",
+                   help="lm: Levenberg-Marquardt; gn: Gauss-Newton (no damping)")
     p.add_argument(
         "--robust",
         choices=("none", "huber", "cauchy", "gm", "dcs"),
@@ -36,7 +37,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("--robust-k", type=float, default=1.0, help="kernel parameter (whitened units)")
     p.add_argument(
-        "--max-iterations", type=int, default=100, help="accepted steps at most (default 100)"
+        "--max-iterations", type=int, default=100, help="accepted steps at most"
     )
     p.add_argument(
         "--tolerance",
@@ -46,7 +47,9 @@ def register(subparsers) -> None:
         "by less than 1e-5 (GTSAM's LevenbergMarquardtParams defaults; default); 'tight' uses "
         "1e-10 and 1e-12 (the library's SolverConfig default, for comparisons to many digits)",
     )
-    p.add_argument("--damping", choices=("identity", "diagonal"), default="identity")
+    p.add_argument("--damping", choices=("identity", "diagonal"), default="identity",
+                   help="LM damping: lambda * I (identity, GTSAM's default) or lambda * diag(H) "
+                   "(diagonal, Marquardt's scaling)")
     p.add_argument(
         "--default-information",
         type=float,
@@ -68,6 +71,9 @@ def register(subparsers) -> None:
 def run(args) -> int:
     import time
 
+    from jaxslam.cli._common import require_file
+
+    require_file(args.file, "pose-graph file")
     import jax
     import numpy as np
 
@@ -79,7 +85,6 @@ def run(args) -> int:
     from jaxslam.posegraph.solver import ResultCode
 
     jax.config.update("jax_enable_x64", True)  # the CLI is an application: float64 like GTSAM
-    out = prepare_out(args.out)
     kw = {}
     if args.default_information is not None:
         if not args.default_information > 0:
@@ -120,6 +125,7 @@ def run(args) -> int:
         res, solve_s = optimize_gtsam(graph, cfg)  # solve_s: optimiser construction + optimize()
         prepare_s = time.perf_counter() - t0 - solve_s  # conversion and the initial error
     N = data.num_poses
+    out = prepare_out(args.out, args)
     after = poses_to_array(res.values.poses)[:N]
     write_g2o(out / "optimized.g2o", data, poses=after)
     plot_before_after(
@@ -160,5 +166,9 @@ def run(args) -> int:
                 "edges": [b.as_dict() for b in data.bad_information],
             },
         },
+        args,
+        outputs=[("optimized.g2o", "graph"), "before_after.png"],
+        note=f"error {float(res.initial_error):.6g} -> {float(res.final_error):.6g} in "
+        f"{int(res.iterations)} iterations, {ResultCode.NAMES.get(code, str(code))}",
     )
     return {ResultCode.CONVERGED: 0, ResultCode.NONFINITE: 3}.get(code, 1)

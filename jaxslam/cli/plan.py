@@ -24,18 +24,18 @@ def register(subparsers) -> None:
                    help="goal, metres in the map frame")
     p.add_argument("--radius", type=float, default=0.2, help="robot radius for inflation (m)")
     p.add_argument("--allow-unknown", action="store_true", help="let the path cross unknown cells")
-    p.add_argument("--method", choices=("astar", "dijkstra"), default="astar")
+    p.add_argument("--method", choices=("astar", "dijkstra"), default="astar",
+                   help="astar: A* with the octile heuristic; dijkstra: the same search without it")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
 
 def _validate(args: argparse.Namespace) -> Path:
     """Checks that need no JAX: the map file, finite coordinates, a non-negative radius."""
-    from jaxslam.errors import ConfigError, DataNotFoundError
+    from jaxslam.cli._common import require_file
+    from jaxslam.errors import ConfigError
 
-    path = Path(args.map)
-    if not path.is_file():
-        raise DataNotFoundError(f"map file not found: {path}")
+    path = require_file(args.map, "map file")
     if not all(math.isfinite(v) for v in (*args.start, *args.goal)):
         raise ConfigError(f"--start and --goal must be finite numbers, got {args.start} {args.goal}")
     if not (math.isfinite(args.radius) and args.radius >= 0):
@@ -90,32 +90,26 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    import jaxslam
     from jaxslam.cli._common import prepare_out, write_summary
     from jaxslam.io.mapserver import read_map
     from jaxslam.mapping.planning import planning_grid, shortest_path
 
-    out = prepare_out(args.out)
     t0 = time.perf_counter()
     occ = read_map(map_path)
     grid = planning_grid(occ, args.radius, allow_unknown=args.allow_unknown)
     res = shortest_path(grid, args.start, args.goal, method=args.method)
     elapsed = time.perf_counter() - t0
+    out = prepare_out(args.out, args)
     csv = out / "path.csv"
     np.savetxt(csv, res.points, delimiter=",", header="x,y", comments="", fmt="%.6f")
     png = _plot(out, grid, res, args.start, args.goal, args.method)
     write_summary(out, {
-        "command": "plan",
-        "version": jaxslam.__version__,
-        "inputs": {"map": str(map_path), "start": list(args.start), "goal": list(args.goal),
-                   "radius_m": args.radius, "allow_unknown": bool(args.allow_unknown),
-                   "method": args.method},
-        "outputs": {"path": str(csv), "plot": str(png), "summary": str(out / "summary.json")},
-        "time_s": elapsed,
+        "plan_s": elapsed,  # reading the map, inflating it and the search (compilation included)
         "length_m": res.length_m,
         "cells_expanded": res.cells_expanded,
         "path_cells": int(len(res.cells)),
         "map_shape": list(grid.shape),
         "resolution_m": grid.resolution,
-    })
+    }, args, outputs=[(csv.name, "path"), png.name],
+        note=f"{args.method} path {res.length_m:.2f} m, {res.cells_expanded} cells expanded")  # fmt: skip
     return 0

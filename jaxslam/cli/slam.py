@@ -21,12 +21,15 @@ def register(subparsers) -> None:
     p.add_argument("log", nargs="?", default=None, help="CARMEN log (.log, .log.gz, .clf, .clf.bz2)")
     p.add_argument("--odometry", choices=("wheel", "none"), default=None,
                    help="log: wheel (default) or none; live: none (no odometry on the serial line)")
-    p.add_argument("--loops", choices=("search", "scancontext", "both", "none"), default="search")
-    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax")
+    p.add_argument("--loops", choices=("search", "scancontext", "both", "none"), default="search",
+                   help="loop closures: search (scan matching near the pose estimate) or none; "
+                   "scancontext/both are not implemented yet")
+    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax",
+                   help="pose-graph solver: this library's (jax) or GTSAM's")
     p.add_argument("--relations", default=None, help="Freiburg .relations file of the log")
     p.add_argument("--reference", action="store_true",
                    help="use the log's own FLASER poses as the ATE reference (corrected logs)")
-    p.add_argument("--max-scans", type=int, default=None)
+    p.add_argument("--max-scans", type=int, default=None, help="use only the first N scans (default: all)")
     live = p.add_argument_group("live (instead of LOG)")
     live.add_argument("--port", default=None, help="RPLIDAR serial port (or the emulator's pty)")
     live.add_argument("--scans", type=int, default=None, help="stop after N revolutions (default: Ctrl-C)")
@@ -46,7 +49,8 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _write_outputs(out, res, cfg) -> None:
+def _write_outputs(out, res, cfg) -> list:
+    """Write the run's files into ``out``; return their names and kinds (for summary.json)."""
     import numpy as np
 
     from jaxslam.io.atomic import atomic_path
@@ -70,6 +74,7 @@ def _write_outputs(out, res, cfg) -> None:
         dim=2, ids=np.arange(len(res.keyframes)), poses=res.keyframe_poses, edge_i=edges[:, 0],
         edge_j=edges[:, 1], edge_meas=meas, edge_info=info,
     ))
+    written = [("trajectory.tum", "trajectory"), ("trajectory.csv", "trajectory"), ("graph.g2o", "graph")]
     if res.grid is not None:
         import matplotlib
 
@@ -93,6 +98,8 @@ def _write_outputs(out, res, cfg) -> None:
         with atomic_path(out / "loops.png") as tmp:
             fig.savefig(tmp, dpi=120)
         plt.close(fig)
+        written += [("map.pgm", "map"), ("map.yaml", "map"), ("map.png", "picture"), ("loops.png", "picture")]
+    return written
 
 
 _LOG_ONLY = ("relations", "reference", "max_scans")
@@ -101,6 +108,7 @@ _LIVE_ONLY = ("scans", "express", "initial_pose", "baudrate", "timeout", "motor"
 
 def _check(args) -> None:
     """Argument checks before JAX is imported."""
+    from jaxslam.cli._common import require_file
     from jaxslam.errors import ConfigError
 
     if (args.log is None) == (args.port is None):
@@ -114,6 +122,8 @@ def _check(args) -> None:
             raise ConfigError(f"{', '.join(given)} need --port (live); a log run takes LOG options")
         if args.max_scans is not None and args.max_scans < 2:
             raise ConfigError("--max-scans must be >= 2")
+        require_file(args.log, "log")
+        require_file(args.relations, "relations file")
         return
     given = [flag(k) for k in _LOG_ONLY if getattr(args, k) not in (None, False)]
     if given:
@@ -144,7 +154,6 @@ def run(args: argparse.Namespace) -> int:
     from jaxslam.io.carmen import read_carmen
     from jaxslam.pipelines.slam import SlamConfig, SlamPipeline
 
-    out = prepare_out(args.out)
     log = read_carmen(args.log, max_scans=args.max_scans)
     relations = None
     if args.relations:
@@ -159,9 +168,20 @@ def run(args: argparse.Namespace) -> int:
         res = SlamPipeline(log, cfg, relations=relations, reference=log.poses if args.reference else None,
                            progress=bar.update, should_stop=stop).run()
     bar.close()
-    _write_outputs(out, res, cfg)
-    write_summary(out, res.summary())
+    out = prepare_out(args.out, args)
+    written = _write_outputs(out, res, cfg)
+    write_summary(out, res.summary(), args, outputs=written, note=_note(res))
     return 0
+
+
+def _note(res) -> str:
+    m = res.summary()
+    parts = [f"{m.get('scans', len(res.poses))} scans", f"{len(res.loop_edges)} loop edges"]
+    if m.get("ate_m") is not None:
+        parts.append(f"ATE {m['ate_m']:.3f} m")
+    if m.get("interrupted"):
+        parts.append("interrupted")
+    return ", ".join(parts)
 
 
 def _run_live(args: argparse.Namespace) -> int:
@@ -170,7 +190,6 @@ def _run_live(args: argparse.Namespace) -> int:
     from jaxslam.io.rplidar import DEFAULT_BAUDRATE, RPLidar
     from jaxslam.pipelines.slam_live import LiveSlam, live_config, read_truth, truth_metrics
 
-    out = prepare_out(args.out)
     cfg = live_config(loops=args.loops, backend=args.backend)
     timeout = 2.0 if args.timeout is None else args.timeout
     motor = args.motor or "dtr"
@@ -195,8 +214,9 @@ def _run_live(args: argparse.Namespace) -> int:
         except DataFormatError as e:  # the run's outputs are still written, then the error
             truth_error = e
             res.metrics["truth_error"] = str(e)
-    _write_outputs(out, res, cfg)
-    write_summary(out, res.summary())
+    out = prepare_out(args.out, args)
+    written = _write_outputs(out, res, cfg)
+    write_summary(out, res.summary(), args, outputs=written, note=_note(res))
     if truth_error is not None:
         raise truth_error
     return 0

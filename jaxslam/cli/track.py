@@ -11,9 +11,11 @@ def register(subparsers) -> None:
         "track",
         help="multi-target tracking: GM-PHD / extended-target GM-PHD Monte Carlo (PNGs + summary)",
     )
-    p.add_argument("--scenario", choices=SCENARIOS, default="vo-ma")
+    p.add_argument("--scenario", choices=SCENARIOS, default="vo-ma",
+                   help="vo-ma: Vo & Ma's point targets (GM-PHD); extended: the same with extended "
+                   "targets (ET-GM-PHD vs GM-PHD); laser: people in 2D laser scans (ET-GM-PHD)")
     p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs (one vmap)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulated measurements")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -61,7 +63,6 @@ def run(args) -> int:
     from jaxslam.sim import tracking as simt
     from jaxslam.tracking import ETPHDConfig, PHDConfig, etphd, gmphd
 
-    out = prepare_out(args.out)
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.runs)
     dtype = jnp.float32
     results = {}
@@ -120,6 +121,7 @@ def run(args) -> int:
             ),
         )
     first = next(iter(results))
+    out = prepare_out(args.out, args)
     i0 = results[first]["info0"]
     Z0, Zmask0 = results[first]["meas0"]  # run 0's measurements, from the Monte Carlo itself
     _write_estimates(out / "estimates_run0.csv", i0.estimates, i0.estimate_mask)
@@ -156,5 +158,9 @@ def run(args) -> int:
         pngs=["tracks.png", "ospa_cardinality.png"],
         estimates=f"estimates_run0.csv (run 0 of {first}: step, then the state)",
     )
-    write_summary(out, summary)
+    overflow = sum(v["overflow"] for v in results.values())
+    note = f"{first}: mean OSPA {summary['mean_ospa']:.3f} (c={c:g}) over {args.runs} runs"
+    note += f", CAPACITY HIT: {overflow} components/partitions dropped" if overflow else ""
+    write_summary(out, summary, args, note=note,
+                  outputs=["estimates_run0.csv", "tracks.png", "ospa_cardinality.png"])
     return 0

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import ConfigError, DataFormatError, DataNotFoundError
+from jaxslam.errors import ConfigError, DataFileNotFoundError, DataFormatError, DataNotFoundError  # noqa: F401 - DataFileNotFoundError kept importable here
 from jaxslam.io._text import iter_lines
 
 __all__ = [
@@ -18,17 +18,6 @@ __all__ = [
     "positive_int",
     "pack",
 ]
-
-
-class DataFileNotFoundError(DataFormatError, DataNotFoundError):
-    """A data file that a loader needs is absent.
-
-    Both a :class:`~jaxslam.errors.DataFormatError` (``path`` set, ``line`` None) and a
-    :class:`~jaxslam.errors.DataNotFoundError` (hence a ``FileNotFoundError``).
-    """
-
-    def __init__(self, path: str | Path, reason: str = "file does not exist"):
-        super().__init__(path, None, reason)
 
 
 def require_file(path: Path) -> Path:

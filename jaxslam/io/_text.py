@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import DataFormatError
+from jaxslam.errors import DataFileNotFoundError, DataFormatError
 
 __all__ = ["open_text", "iter_lines", "read_table", "parse_floats"]
 
@@ -18,7 +18,7 @@ def open_text(path: str | Path):
     """Open a text file, transparently gunzipping ``*.gz``. Missing file -> DataFormatError."""
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
     if path.suffix == ".gz":
         return gzip.open(path, "rt", encoding="utf-8", errors="replace")
     return open(path, encoding="utf-8", errors="replace")

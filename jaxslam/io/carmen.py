@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import DataFormatError
+from jaxslam.errors import DataFileNotFoundError, DataFormatError
 from jaxslam.io._text import iter_lines, parse_floats
 
 __all__ = ["CarmenLog", "read_carmen", "beam_angles", "scans_to_points"]
@@ -63,7 +63,7 @@ def _iter_log_lines(path: Path) -> Iterator[tuple[int, str]]:
         yield from iter_lines(path)
         return
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
     with bz2.open(path, "rt", encoding="utf-8", errors="replace") as f:
         try:
             for i, raw in enumerate(f, start=1):

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import DataFormatError
+from jaxslam.errors import DataFileNotFoundError, DataFormatError
 from jaxslam.io.atomic import write_bytes_atomic, write_text_atomic
 
 __all__ = ["OccupancyMap", "write_map", "read_map", "OCCUPIED", "FREE", "UNKNOWN"]
@@ -68,7 +68,7 @@ def write_map(
 def _read_pgm(path: Path) -> np.ndarray:
     raw = path.read_bytes() if path.is_file() else None
     if raw is None:
-        raise DataFormatError(path, None, "image file does not exist")
+        raise DataFileNotFoundError(path, "image file does not exist")
     tokens, pos = [], 0
     while len(tokens) < 4:  # magic, width, height, maxval; '#' comments allowed in the header
         while pos < len(raw) and raw[pos : pos + 1].isspace():
@@ -104,7 +104,7 @@ def _read_pgm(path: Path) -> np.ndarray:
 
 def _parse_yaml(path: Path) -> dict:
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
     out = {}
     for i, line in enumerate(path.read_text().splitlines(), start=1):
         s = line.split("#", 1)[0].strip()

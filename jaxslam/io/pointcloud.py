@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import DataFormatError
+from jaxslam.errors import DataFileNotFoundError, DataFormatError
 from jaxslam.io.atomic import atomic_path
 
 __all__ = [
@@ -48,7 +48,7 @@ class PointCloudFile:
 
 def _check_file(path: Path) -> None:
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
 
 
 def _finite_fields(path, fields: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

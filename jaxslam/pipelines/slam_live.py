@@ -22,7 +22,7 @@ from dataclasses import replace
 import jax.numpy as jnp
 import numpy as np
 
-from jaxslam.errors import ConfigError, DataFormatError, RPLidarError
+from jaxslam.errors import ConfigError, DataFileNotFoundError, DataFormatError, RPLidarError
 from jaxslam.pipelines import _slam_frontend as frontend
 from jaxslam.pipelines.slam import (
     IncrementalSlam,
@@ -259,7 +259,7 @@ def read_truth(path) -> np.ndarray:
 
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
     lines = path.read_text().splitlines()
     if not lines or [h.strip() for h in lines[0].split(",")] != ["scan", "t", "x", "y", "theta"]:
         raise DataFormatError(path, 1, "header must be scan,t,x,y,theta")

@@ -28,7 +28,7 @@ class ScanWindow:
     ``i + s + o`` for ``|o| <= half_width``, where the beam shift ``s`` (per pair, or per
     segment) is a robust mean, over the valid queries, of the angle between a query's bearing
     and its own beam's direction, in beams (a trimmed circular mean: see
-    ``neighbors._band_shift``). The band is a set of static shifts of contiguous arrays (no
+    ``_band._band_shift``). The band is a set of static shifts of contiguous arrays (no
     per-candidate gather): O(N w) and fast on the CPU.
 
     Attributes:

@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 from scipy import ndimage
 
-from jaxslam.errors import ConfigError, DataFormatError
+from jaxslam.errors import ConfigError, DataFileNotFoundError, DataFormatError
 from jaxslam.io.mapserver import FREE, OCCUPIED, UNKNOWN, OccupancyMap
 
 __all__ = [
@@ -402,7 +402,7 @@ def read_people(path: str | Path) -> People:
     """
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
     try:
         rows = json.loads(path.read_text())["people"]
     except (ValueError, KeyError, TypeError) as e:
@@ -437,7 +437,7 @@ def read_route(path: str | Path) -> np.ndarray:
 
     path = Path(path)
     if not path.is_file():
-        raise DataFormatError(path, None, "file does not exist")
+        raise DataFileNotFoundError(path)
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         names = [h.strip() for h in (reader.fieldnames or [])]

@@ -423,14 +423,14 @@ def step(
     pd = detection_probability(pred, p, sensor, world, config)
     if config.extended:
         post, loglik, parts, po, cd = etphd.update(pred, Z, Zmask, p, config.phd, pd)
-        info = gmphd._info(
+        info = gmphd.phd_info(
             post, loglik, po, cd, config.phd,
             n_part=jnp.sum(parts.part_mask), part_over=parts.overflow,
             split_over=parts.split_overflow,
         )  # fmt: skip
     else:
         post, loglik, po, cd = gmphd.update(pred, Z, Zmask, p, config.phd, pd)
-        info = gmphd._info(post, loglik, po, cd, config.phd)
+        info = gmphd.phd_info(post, loglik, po, cd, config.phd)
     return TrackerState(post, Z, Zmask), info
 
 

@@ -11,6 +11,7 @@ import pytest
 from scipy.stats import chi2
 
 import jaxslam.cli.ekf as cli_ekf
+from jaxslam.cli._common import contract_problems
 from jaxslam.cli.main import main
 
 
@@ -48,16 +49,21 @@ def bar_log(monkeypatch):
     return _Bar.log
 
 
-def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log):
+def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log, capsys):
     from jaxslam.ekf.state import EkfParams
     from jaxslam.pipelines.ekf_slam import default_config, monte_carlo
     from jaxslam.sim.worlds import CloisterScenario
 
     assert main(["ekf", "--dataset", "sim", "--runs", "8", "--out", str(tmp_path)]) == 0
+    # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "ekf")
+    assert contract_problems(tmp_path, "ekf") == []
+    closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam ekf: ")]
+    assert closing == [f"jaxslam ekf: wrote 2 files to {tmp_path} (ekf_map.png, nees.png); " + closing[0].split("; ", 1)[1]]
     s = json.loads((tmp_path / "summary.json").read_text())
     for png in ("ekf_map.png", "nees.png"):
         assert (tmp_path / png).stat().st_size > 10_000
     assert s["landmarks"] == 36 and s["runs"] == 8 and s["steps"] == 200
+    assert s["filter"] == "fej"  # the consistent filter is the default of the simulated runs
     assert s["mean_landmark_rmse_m"] < 0.3
     # the progress bar: compiled first (its own step), then the 8 runs, all of them counted
     assert bar_log[0] == ("new", 8, "Monte Carlo: compiling (1 groups of 8 runs)")
@@ -67,7 +73,7 @@ def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log):
     sc = CloisterScenario(steps=200)
     mc = monte_carlo(
         jax.random.fold_in(jax.random.PRNGKey(0), 1), 8, EkfParams.from_std(sc.q, sc.s), sc,
-        default_config(sc),
+        default_config(sc, linearization="fej"),
     )
     avg = np.asarray(mc.nees).mean(0)
     lo, hi = chi2.ppf([0.025, 0.975], 8 * 3) / 8
@@ -76,8 +82,9 @@ def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log):
     np.testing.assert_allclose(s["nees_band"], [lo, hi], rtol=1e-12)
     assert s["nees_in_band_fraction"] == pytest.approx(frac, abs=1e-12)
     assert s["mean_nees"] == pytest.approx(np.nanmean(avg), rel=1e-9)
-    # measured 0.80 (mean NEES 4.1); S halved: 0.16, Q halved: 0.47 (overconfident filters)
-    assert s["nees_in_band_fraction"] >= 0.65
+    # FEJ over 8 runs: inside the band on most steps (the standard filter: 0.80 here, drifting
+    # above the band over 100 runs; tests/ekf/test_consistency.py compares the two)
+    assert s["nees_in_band_fraction"] >= 0.8
 
 
 def test_groups_pad_and_cover_every_key():

@@ -89,8 +89,9 @@ def emu():
 
 @pytest.mark.parametrize("express", [False, True])
 def test_record_then_replay(emu, tmp_path, express):
-    rec = tmp_path / "rec.npz"
-    argv = ["lidar", "record", "--port", emu.port, "--scans", "3", "--out", str(rec)]
+    folder = tmp_path / "rec"
+    rec = folder / "scans.npz"
+    argv = ["lidar", "record", "--port", emu.port, "--scans", "3", "--out", str(folder)]
     assert main(argv + (["--express"] if express else [])) == 0
     z = np.load(rec)
     for k in ("angle_rad", "range_m", "quality", "count", "dropped_packets", "dropped_bytes"):
@@ -100,10 +101,12 @@ def test_record_then_replay(emu, tmp_path, express):
     assert np.all(np.abs(z["count"] - n) <= 20)
     assert int(z["dropped_bytes"]) == 0
     assert np.all((z["angle_rad"] >= 0) & (z["angle_rad"] < 2 * np.pi))
-    summ = json.loads((tmp_path / "summary.json").read_text())
+    summ = json.loads((folder / "summary.json").read_text())
     assert summ["scans"] == 3 and summ["serial_number"] == emu.info.serial_number
+    assert sorted(o["path"] for o in summ["outputs"]) == ["scans.npz", "scans.png"]
     out = tmp_path / "replay"
-    assert main(["lidar", "replay", str(rec), "--out", str(out)]) == 0
+    # replay reads the recording, or the folder that `lidar record` wrote
+    assert main(["lidar", "replay", str(folder if express else rec), "--out", str(out)]) == 0
     rs = json.loads((out / "summary.json").read_text())
     assert rs["scans"] == 3 and rs["points"] == int(z["count"].sum())
     assert (out / "scans.png").stat().st_size > 0
@@ -115,13 +118,16 @@ def test_replay_bad_file(tmp_path, capsys):
     assert main(["lidar", "replay", str(f), "--out", str(tmp_path / "o")]) == 2
     assert "lacks" in capsys.readouterr().err
     assert main(["lidar", "replay", str(tmp_path / "none.npz"), "--out", str(tmp_path / "o")]) == 2
+    assert "DataFileNotFoundError" in capsys.readouterr().err and not (tmp_path / "o").exists()
 
 
 def test_record_bad_port(tmp_path, capsys):
-    assert (
-        main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r.npz")]) == 2
-    )
+    assert main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r")]) == 2
     assert "cannot open" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()  # nothing recorded: no folder
+    # --out is a folder: the former FILE.npz form is refused, naming the new one
+    assert main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r.npz")]) == 2
+    assert "--out takes a folder" in capsys.readouterr().err
 
 
 def test_record_disconnect_keeps_completed_scans(tmp_path, capsys):
@@ -131,9 +137,9 @@ def test_record_disconnect_keeps_completed_scans(tmp_path, capsys):
     from jaxslam.io.rplidar_emulator import Faults
 
     with RPLidarEmulator(seed=22, realtime=False, faults=Faults(disconnect_after=6000)) as e:
-        rec = tmp_path / "rec.npz"
+        rec = tmp_path / "scans.npz"
         argv = ["lidar", "record", "--port", e.port, "--scans", "10", "--timeout", "0.5"]
-        assert main(argv + ["--reconnect", "1", "--out", str(rec)]) == 2
+        assert main(argv + ["--reconnect", "1", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "RPLidarError" in err or "RPLidarTimeout" in err
     z = np.load(rec, allow_pickle=False)
@@ -215,8 +221,8 @@ def test_record_at_one_percent_faults_has_no_impossible_angle(tmp_path):
     from jaxslam.io.rplidar_emulator import Faults
 
     with RPLidarEmulator(seed=100, realtime=False, faults=Faults.from_rate(0.01)) as e:
-        rec = tmp_path / "rec.npz"
-        argv = ["lidar", "record", "--port", e.port, "--scans", "20", "--out", str(rec)]
+        rec = tmp_path / "scans.npz"
+        argv = ["lidar", "record", "--port", e.port, "--scans", "20", "--out", str(tmp_path)]
         assert main(argv) == 0
         corrupted = e.log.bytes_corrupted
     z = np.load(rec, allow_pickle=False)
@@ -247,11 +253,11 @@ def test_record_ctrl_c_in_a_subprocess_keeps_the_scans(tmp_path):
     e = RPLidarEmulator(seed=5, realtime=True)
     e.start()
     try:
-        rec = tmp_path / "rec.npz"
+        rec = tmp_path / "scans.npz"
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
         proc = subprocess.Popen(
             [sys.executable, "-m", "jaxslam.cli.main", "lidar", "record", "--port", e.port,
-             "--scans", "1000", "--out", str(rec)],
+             "--scans", "1000", "--out", str(tmp_path)],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
         )
         deadline = time.monotonic() + 120

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.ndimage import distance_transform_edt
 
+from jaxslam.cli._common import contract_problems
 from jaxslam.cli.main import main
 from jaxslam.io.mapserver import FREE, OCCUPIED, read_map
 from jaxslam.pipelines.map_metrics import map_iou
@@ -29,6 +30,9 @@ def demo(tmp_path_factory):
 
 def test_demo_maps_drives_plans_and_tracks(demo):
     out, s = demo
+    # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "demo")
+    assert contract_problems(out, "demo") == []
+    assert sorted(o["path"] for o in s["outputs"]) == sorted(FILES)
     for f in FILES:
         assert (out / f).stat().st_size > 0, f
     assert (out / "demo.png").stat().st_size > 50_000

@@ -52,6 +52,7 @@ def test_config_errors():
 def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctrl_c_at_update):
     """``jaxslam slam LOG`` interrupted by a SIGINT after its first chunk: it stops at that chunk,
     solves and maps what it has and writes every output, marked ``interrupted``."""
+    from jaxslam.cli._common import contract_problems
     from jaxslam.cli.main import main
     from jaxslam.io.mapserver import read_map
     from jaxslam.pipelines.slam import SlamConfig
@@ -60,7 +61,12 @@ def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctr
     done = 1 + 3 * SlamConfig().chunk
     log_f = data_file("lidar", "radish", "intel.clf.bz2")
     assert main(["slam", str(log_f), "--max-scans", str(PREFIX), "--out", str(tmp_path)]) == 0
+    # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "slam")
+    assert contract_problems(tmp_path, "slam") == []
     s = json.loads((tmp_path / "summary.json").read_text())
+    assert sorted(o["path"] for o in s["outputs"]) == sorted(
+        ["trajectory.tum", "trajectory.csv", "graph.g2o", "map.pgm", "map.yaml", "map.png", "loops.png"]
+    )
     assert s["interrupted"] is True and s["scans"] == done < PREFIX
     rows = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)
     assert rows.shape == (done, 5) and np.all(np.isfinite(rows))

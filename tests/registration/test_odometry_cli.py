@@ -9,6 +9,7 @@ import json
 import numpy as np
 import pytest
 
+from jaxslam.cli._common import contract_problems
 from jaxslam.cli.main import main
 from jaxslam.cli.odometry import FRAME_INDEX
 from jaxslam.errors import DataFormatError
@@ -44,6 +45,12 @@ def test_kitti_folder_odometry_and_times(data_file, tmp_path, capsys):
     np.savetxt(seq / "times.txt", times, fmt="%.6e")
     out = tmp_path / "with_times"
     assert main(["odometry", str(seq / "velodyne"), "--out", str(out)]) == 0
+    # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "odometry")
+    assert contract_problems(out, "odometry") == []
+    closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam odometry: ")]
+    assert len(closing) == 1 and closing[0].startswith(
+        f"jaxslam odometry: wrote 2 files to {out} (trajectory.tum, trajectory.png); 2 scans"
+    )
     s = json.loads((out / "summary.json").read_text())
     assert s["scans"] == 2 and s["dimension"] == 3
     assert s["timestamps"] == f"times.txt ({seq / 'times.txt'})"
