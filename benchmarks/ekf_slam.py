@@ -48,7 +48,9 @@ def _np_worker(kind, data, batch, repeats, barrier, queue):
 
     pose0, controls, z, mask, truth, Q, S, joseph, init = data
     kw = dict(joseph=joseph, init=init)
-    run_ekf_batched(pose0, controls[:2, :3], z[:2, :3], mask[:2, :3], Q, S, truth=truth[:2, :3], **kw)
+    run_ekf_batched(
+        pose0, controls[:2, :3], z[:2, :3], mask[:2, :3], Q, S, truth=truth[:2, :3], **kw
+    )
     if barrier is not None:
         barrier.wait()
     times, cpu = [], []
@@ -81,7 +83,10 @@ def _np_throughput(kind, data, batch, repeats, procs):
     else:
         ctx = mp.get_context("spawn")
         q, bar = ctx.Queue(), ctx.Barrier(procs)
-        ps = [ctx.Process(target=_np_worker, args=(kind, data, batch, repeats, bar, q)) for _ in range(procs)]
+        ps = [
+            ctx.Process(target=_np_worker, args=(kind, data, batch, repeats, bar, q))
+            for _ in range(procs)
+        ]
         for p in ps:
             p.start()
         got = [q.get() for _ in ps]
@@ -152,8 +157,15 @@ def measure(args) -> dict:
     nb = max(args.np_batches)
     sims = jax.tree.map(np.asarray, jax.vmap(lambda k: simulate(k, sc))(jax.random.split(key, nb)))
     data = (
-        np.asarray(sc.start), sims.controls, sims.z, sims.mask, sims.truth,
-        np.asarray(params.Q), np.asarray(params.S), cfg.joseph, cfg.init,
+        np.asarray(sc.start),
+        sims.controls,
+        sims.z,
+        sims.mask,
+        sims.truth,
+        np.asarray(params.Q),
+        np.asarray(params.S),
+        cfg.joseph,
+        cfg.init,
     )
     loop_rps, loop_s, loop_cpu = _np_throughput("loop", data, 1, args.loop_runs, cores)
     batched, batched_cpu = {}, {}
@@ -200,11 +212,27 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=None)
     ap.add_argument("--batch-size", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=None)
-    ap.add_argument("--unroll", type=int, default=None, help="measurement-loop unroll (default: default_config's)")
-    ap.add_argument("--block", type=int, default=None, help="updates per covariance pass (default: default_config's)")
-    ap.add_argument("--np-batches", default=None, help="batch sizes tried for batched NumPy, comma-separated")
-    ap.add_argument("--np-repeats", type=int, default=None, help="timed batches per process, batched NumPy")
-    ap.add_argument("--loop-runs", type=int, default=None, help="timed runs per process, NumPy loop")
+    ap.add_argument(
+        "--unroll",
+        type=int,
+        default=None,
+        help="measurement-loop unroll (default: default_config's)",
+    )
+    ap.add_argument(
+        "--block",
+        type=int,
+        default=None,
+        help="updates per covariance pass (default: default_config's)",
+    )
+    ap.add_argument(
+        "--np-batches", default=None, help="batch sizes tried for batched NumPy, comma-separated"
+    )
+    ap.add_argument(
+        "--np-repeats", type=int, default=None, help="timed batches per process, batched NumPy"
+    )
+    ap.add_argument(
+        "--loop-runs", type=int, default=None, help="timed runs per process, NumPy loop"
+    )
     ap.add_argument("--setting", choices=("one", "all", "both"), default="both")
     ap.add_argument(
         "--linearization", choices=("standard", "fej"), default="standard",
@@ -214,7 +242,10 @@ def main() -> None:
     args = ap.parse_args()
     args.runs = args.runs or (200 if args.quick else 1000)
     args.repeats = args.repeats or (2 if args.quick else 3)
-    args.np_batches = [int(b) for b in (args.np_batches or ("16,64" if args.quick else "8,16,32,64,128")).split(",")]
+    args.np_batches = [
+        int(b)
+        for b in (args.np_batches or ("16,64" if args.quick else "8,16,32,64,128")).split(",")
+    ]
     args.np_repeats = args.np_repeats or (2 if args.quick else 3)
     args.loop_runs = args.loop_runs or (2 if args.quick else 4)
     if args._worker:
@@ -236,7 +267,9 @@ def main() -> None:
         f"EKF-SLAM Monte Carlo, cloister world (36 landmarks, 200 steps, float64), backend {r0['backend']}, "
         f"NumPy {np.__version__}"
     )
-    print(f"{'runs/s':44s}{'jaxslam':>10s}{'NumPy loop':>12s}{'ratio':>8s}{'NumPy batched':>15s}{'ratio':>8s}")
+    print(
+        f"{'runs/s':44s}{'jaxslam':>10s}{'NumPy loop':>12s}{'ratio':>8s}{'NumPy batched':>15s}{'ratio':>8s}"
+    )
     for r in res.values():
         b = r["batched_best"]
         lab = f"{r['cores']} core(s): ours {r['streams']} stream(s), NumPy {r['cores']} proc."
@@ -253,7 +286,9 @@ def main() -> None:
         )
     for r in res.values():
         tried = ", ".join(f"{k}: {v:.1f}" for k, v in r["batched_rps"].items())
-        print(f"  batched NumPy runs/s by batch size, {r['cores']} core(s): {tried} (best {r['batched_best']})")
+        print(
+            f"  batched NumPy runs/s by batch size, {r['cores']} core(s): {tried} (best {r['batched_best']})"
+        )
     for r in res.values():
         per_core = r["ours_rps"] / r["cores"]
         print(
@@ -304,7 +339,9 @@ def main() -> None:
             loop_one_core=round(o["loop_rps"], 3),
             batched_one_core=round(o["batched_rps"][str(o["batched_best"])], 3),
             ratio_loop_one_core=round(o["ours_rps"] / o["loop_rps"], 3),
-            ratio_batched_one_core=round(o["ours_rps"] / o["batched_rps"][str(o["batched_best"])], 3),
+            ratio_batched_one_core=round(
+                o["ours_rps"] / o["batched_rps"][str(o["batched_best"])], 3
+            ),
             anchor_batch_one_core=o["batched_best"],
             single_run_step_us_ours=round(o["ours_step_us"], 2),
             single_run_step_us_anchor=round(o["loop_step_us"], 2),

@@ -69,7 +69,11 @@ TR = np.array(
 )
 MAX_CORR = 1.0
 # small_gicp's own stopping rule (its align() defaults), used by both sides
-SMALL_GICP_STOP = {"max_iterations": 20, "translation_eps": 1e-3, "rotation_eps": float(np.radians(0.1))}
+SMALL_GICP_STOP = {
+    "max_iterations": 20,
+    "translation_eps": 1e-3,
+    "rotation_eps": float(np.radians(0.1)),
+}
 CORES = len(os.sched_getaffinity(0))
 
 
@@ -111,7 +115,12 @@ def _small_gicp_3d(tp, sp, kind, threads):
         small_gicp.estimate_covariances(T, tree, num_neighbors=10, num_threads=threads)
         small_gicp.estimate_covariances(S, num_neighbors=10, num_threads=threads)
     return small_gicp.align(
-        T, S, tree, registration_type=kind, max_correspondence_distance=MAX_CORR, num_threads=threads
+        T,
+        S,
+        tree,
+        registration_type=kind,
+        max_correspondence_distance=MAX_CORR,
+        num_threads=threads,
     )
 
 
@@ -138,16 +147,29 @@ def bench_3d(reps):
 
         t_ours, r, first = _median_time(ours, reps)
         tg = jax.block_until_ready(prep(A.points, A.mask))
-        t_al, _, _ = _median_time(lambda align=align, tg=tg: jax.block_until_ready(align(B.points, B.mask, tg)), reps)
+        t_al, _, _ = _median_time(
+            lambda align=align, tg=tg: jax.block_until_ready(align(B.points, B.mask, tg)), reps
+        )
         T_ours = np.asarray(r.transform.as_matrix())
         e = _err3(T_ours, gt)
         rows.append((f"jaxslam {ours_m}", t_ours, t_al, first, e, int(r.iterations)))
         sg = {}
         for th in (1, 2):
-            t_sg, res, _ = _median_time(lambda kind=kind, th=th: _small_gicp_3d(tp, sp, kind, th), reps)
+            t_sg, res, _ = _median_time(
+                lambda kind=kind, th=th: _small_gicp_3d(tp, sp, kind, th), reps
+            )
             T_sg = np.asarray(res.T_target_source)
             sg[th] = (t_sg, _err3(T_sg, gt), T_sg)
-            rows.append((f"small_gicp {kind}, {th} thread(s)", t_sg, float("nan"), float("nan"), sg[th][1], int(res.iterations)))
+            rows.append(
+                (
+                    f"small_gicp {kind}, {th} thread(s)",
+                    t_sg,
+                    float("nan"),
+                    float("nan"),
+                    sg[th][1],
+                    int(res.iterations),
+                )
+            )
         best = min(sg, key=lambda k: sg[k][0])
         d = _err3(T_ours, sg[best][2])
         out[ours_m] = {
@@ -173,7 +195,9 @@ def bench_3d(reps):
         f"{'method':36s} {'total ms':>9s} {'align ms':>9s} {'1st call s':>10s} {'err cm':>7s} {'err deg':>8s} {'iters':>5s}"
     )
     for name, t, ta, f1, (et, er), it in rows:
-        print(f"{name:36s} {t * 1e3:9.1f} {ta * 1e3:9.1f} {f1:10.2f} {et * 100:7.2f} {er:8.4f} {it:5d}")
+        print(
+            f"{name:36s} {t * 1e3:9.1f} {ta * 1e3:9.1f} {f1:10.2f} {et * 100:7.2f} {er:8.4f} {it:5d}"
+        )
     print("like for like (total time, each side's best: small_gicp at its faster thread count):")
     for m, o in out.items():
         print(
@@ -212,7 +236,12 @@ def _small_gicp_2d_loop(clouds, kind, threads):
         if kind == "PLANE_ICP":
             small_gicp.estimate_normals(T, tree, num_neighbors=10, num_threads=threads)
         r = small_gicp.align(
-            T, S, tree, registration_type=kind, max_correspondence_distance=MAX_CORR, num_threads=threads
+            T,
+            S,
+            tree,
+            registration_type=kind,
+            max_correspondence_distance=MAX_CORR,
+            num_threads=threads,
         )
         M = r.T_target_source
         res.append([M[0, 3], M[1, 3], np.arctan2(M[1, 0], M[0, 0])])
@@ -244,7 +273,10 @@ def bench_2d(reps, n_pairs=1024, quick=False):
         cfg = scan_config(pts.shape[1], a0, inc, max_correspondence_distance=MAX_CORR, **opts)
         f = jax.jit(lambda s, a, t, b, cfg=cfg: icp_batch(Cloud(s, a), Cloud(t, b), None, cfg))
         h = n_pairs // streams
-        parts = [tuple(x[i * h : (i + 1) * h] for x in (src_d, sm_d, tgt_d, tm_d)) for i in range(streams)]
+        parts = [
+            tuple(x[i * h : (i + 1) * h] for x in (src_d, sm_d, tgt_d, tm_d))
+            for i in range(streams)
+        ]
 
         def call(f=f, parts=parts):
             # JAX releases the GIL while a computation runs: the halves run side by side
@@ -263,17 +295,35 @@ def bench_2d(reps, n_pairs=1024, quick=False):
     ]
     sg = {}
     for th in (1, 2):
-        t, (est, its), _ = _median_time(lambda th=th: _small_gicp_2d_loop(clouds, "ICP", th), 1 if quick else 3)
+        t, (est, its), _ = _median_time(
+            lambda th=th: _small_gicp_2d_loop(clouds, "ICP", th), 1 if quick else 3
+        )
         sg[th] = (n_sg / t, _err2(est, gt[:n_sg]))
-        rows.append((f"small_gicp ICP looped, {th} thread(s) [{n_sg} pairs]", n_sg / t, sg[th][1], float(np.mean(its))))
+        rows.append(
+            (
+                f"small_gicp ICP looped, {th} thread(s) [{n_sg} pairs]",
+                n_sg / t,
+                sg[th][1],
+                float(np.mean(its)),
+            )
+        )
     est, its = _small_gicp_2d_loop(clouds, "PLANE_ICP", 1)
     plane_err = _err2(est, gt[:n_sg])
-    rows.append((f"small_gicp PLANE_ICP (fails on z=0) [{n_sg}]", float("nan"), plane_err, float(np.mean(its))))
+    rows.append(
+        (
+            f"small_gicp PLANE_ICP (fails on z=0) [{n_sg}]",
+            float("nan"),
+            plane_err,
+            float(np.mean(its)),
+        )
+    )
     print(
         f"\n(b) 2D batch: {n_pairs} consecutive Intel pairs (180 beams), identity initial guess, "
         f"max corr. {MAX_CORR} m; small_gicp PointCloud + KdTree(target) per pair, timed"
     )
-    print(f"{'method':48s} {'pairs/s':>10s} {'median err m':>13s} {'median err deg':>15s} {'mean iters':>11s}")
+    print(
+        f"{'method':48s} {'pairs/s':>10s} {'median err m':>13s} {'median err deg':>15s} {'mean iters':>11s}"
+    )
     for name, rate, (et, er), its in rows:
         rs = "-" if np.isnan(rate) else f"{rate:.1f}"
         print(f"{name:48s} {rs:>10s} {et:13.4f} {er:15.3f} {its:11.2f}")
@@ -320,7 +370,9 @@ def main(argv=None):
     args = ap.parse_args(argv)
     reps = 2 if args.quick else 5
     version = _small_gicp_version()
-    print(f"jax {jax.__version__}, devices {jax.devices()}, float64, {CORES} cores; small_gicp {version}")
+    print(
+        f"jax {jax.__version__}, devices {jax.devices()}, float64, {CORES} cores; small_gicp {version}"
+    )
     extra3 = bench_3d(reps)
     ours, anchor, th, streams, extra2 = bench_2d(reps, quick=args.quick)
     print(

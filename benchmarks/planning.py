@@ -50,13 +50,29 @@ def _build_map(cache: Path, scans: int) -> tuple[Path, dict]:
     if not yaml.is_file():
         log = data_path("lidar", "radish", "intel.clf.bz2")
         t0 = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "jaxslam.cli.main", "slam", str(log), "--max-scans",
-                        str(scans), "--out", str(out)], check=True, stdout=subprocess.DEVNULL)
+        subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "jaxslam.cli.main",
+                "slam",
+                str(log),
+                "--max-scans",
+                str(scans),
+                "--out",
+                str(out),
+            ],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
         (out / "build_wall_s.txt").write_text(f"{time.perf_counter() - t0:.3f}\n")
     summary = json.loads((out / "summary.json").read_text())
     wall = out / "build_wall_s.txt"
-    info = {"slam_time_s": summary.get("time_s"), "scans": summary.get("scans"),
-            "build_wall_s": float(wall.read_text()) if wall.is_file() else None}
+    info = {
+        "slam_time_s": summary.get("time_s"),
+        "scans": summary.get("scans"),
+        "build_wall_s": float(wall.read_text()) if wall.is_file() else None,
+    }
     return yaml, info
 
 
@@ -96,11 +112,15 @@ def main(argv=None) -> int:
     ap.add_argument("--goals", type=int, default=None, help="distinct goals (queries share them)")
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--single", type=int, default=None, help="queries timed one by one (our A*)")
-    ap.add_argument("--scans", type=int, default=1500, help="Intel scans the SLAM map is built from")
+    ap.add_argument(
+        "--scans", type=int, default=1500, help="Intel scans the SLAM map is built from"
+    )
     ap.add_argument("--radius", type=float, default=0.15)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--cache", default=os.path.join(os.environ.get("XDG_CACHE_HOME", "/tmp"),
-                                                    "jaxslam_plan_cache"))
+    ap.add_argument(
+        "--cache",
+        default=os.path.join(os.environ.get("XDG_CACHE_HOME", "/tmp"), "jaxslam_plan_cache"),
+    )
     args = ap.parse_args(argv)
     n_q = args.queries or (200 if args.quick else 1000)
     n_goals = args.goals or (4 if args.quick else 8)
@@ -153,15 +173,20 @@ def main(argv=None) -> int:
         paths = []
         for g, ss in zip(goals, starts, strict=True):
             for s in ss:
-                paths.append(pyastar2d.astar_path(weights, (int(s[0]), int(s[1])),
-                                                  (int(g[0]), int(g[1])), allow_diagonal=True))
+                paths.append(
+                    pyastar2d.astar_path(
+                        weights, (int(s[0]), int(s[1])), (int(g[0]), int(g[1])), allow_diagonal=True
+                    )
+                )
         return paths
 
     t_anchor, paths = _median_time(anchor, repeats)
     len_anchor = np.asarray([(len(p) - 1) * res for p in paths]).reshape(n_goals, per_goal)
     diff = float(np.max(np.abs(len_ours - len_anchor)))
     equal = diff < 1e-9
-    eucl_anchor = np.asarray([np.linalg.norm(np.diff(p, axis=0), axis=1).sum() * res for p in paths])
+    eucl_anchor = np.asarray(
+        [np.linalg.norm(np.diff(p, axis=0), axis=1).sum() * res for p in paths]
+    )
     excess = float(np.mean(eucl_anchor.reshape(n_goals, per_goal) / np.maximum(len_eucl, 1e-9) - 1))
 
     # other groupings of the same number of queries: more or less sharing per field
@@ -180,7 +205,9 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         r = astar(grid, s, g, in_cells=True, diagonal=1.0)
         lat_astar.append(time.perf_counter() - t0)
-        p = pyastar2d.astar_path(weights, tuple(map(int, s)), tuple(map(int, g)), allow_diagonal=True)
+        p = pyastar2d.astar_path(
+            weights, tuple(map(int, s)), tuple(map(int, g)), allow_diagonal=True
+        )
         astar_equal &= abs(r.length_m - (len(p) - 1) * res) < 1e-9
     lat_anchor = []
     for s, g in single:
@@ -197,48 +224,121 @@ def main(argv=None) -> int:
 
     qps_ours, qps_anchor = n_q / t_ours, n_q / t_anchor
     v_anchor = importlib.metadata.version("pyastar2d")
-    print(f"jaxslam {jaxslam.__version__}, jax {jax.__version__}, pyastar2d {v_anchor}; cores: "
-          f"{os.cpu_count()} (machine shared with other jobs); map: Intel first {build['scans']} scans, "
-          f"SLAM {build['slam_time_s']:.1f} s (build wall {build['build_wall_s'] or float('nan'):.1f} s, "
-          f"cached), {grid.shape[0]}x{grid.shape[1]} cells of {res} m, "
-          f"{int(grid.traversable.sum())} traversable (radius {args.radius} m)")
-    print(f"wavefront: {n_goals} goals x {per_goal} starts, sweeps per field "
-          f"{int(sweeps.min())}-{int(sweeps.max())}, compile {compile_s:.1f} s (excluded)")
+    print(
+        f"jaxslam {jaxslam.__version__}, jax {jax.__version__}, pyastar2d {v_anchor}; cores: "
+        f"{os.cpu_count()} (machine shared with other jobs); map: Intel first {build['scans']} scans, "
+        f"SLAM {build['slam_time_s']:.1f} s (build wall {build['build_wall_s'] or float('nan'):.1f} s, "
+        f"cached), {grid.shape[0]}x{grid.shape[1]} cells of {res} m, "
+        f"{int(grid.traversable.sum())} traversable (radius {args.radius} m)"
+    )
+    print(
+        f"wavefront: {n_goals} goals x {per_goal} starts, sweeps per field "
+        f"{int(sweeps.min())}-{int(sweeps.max())}, compile {compile_s:.1f} s (excluded)"
+    )
     hdr = ("planner", "queries", "fields", "median s", "queries/s", "x pyastar2d", "lengths")
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     rows = [
-        (f"pyastar2d {v_anchor} (C++ A*, looped)", n_q, "-", t_anchor, qps_anchor, 1.0, "reference"),
-        (f"ours, wavefront vmap over {n_goals} goals (unit corners)", n_q, n_goals, t_ours, qps_ours,
-         qps_ours / qps_anchor, f"equal (max diff {diff:.1e} m)" if equal else f"DIFFER {diff:.3g} m"),
-        (f"ours, wavefront vmap over {n_goals} goals (sqrt2 corners)", n_q, n_goals, t_eucl, n_q / t_eucl,
-         n_q / t_eucl / qps_anchor, f"optimal; pyastar2d paths {100 * excess:.1f}% longer"),
-        *[(f"ours, wavefront vmap over {k} goals (unit corners)", n_q, k, t, n_q / t,
-           n_q / t / qps_anchor, "-") for k, t in sorted(sharing.items())],
-        ("ours, host A* one query at a time", n_single, "-", statistics.median(lat_astar),
-         1 / statistics.median(lat_astar), 1 / statistics.median(lat_astar) / (1 / statistics.median(lat_anchor)),
-         "equal" if astar_equal else "DIFFER"),
-        ("pyastar2d, same single queries", n_single, "-", statistics.median(lat_anchor),
-         1 / statistics.median(lat_anchor), 1.0, "-"),
-        ("ours, one wavefront field per query", len(lat_field), len(lat_field), statistics.median(lat_field),
-         1 / statistics.median(lat_field), 1 / statistics.median(lat_field) / (1 / statistics.median(lat_anchor)), "-"),
+        (
+            f"pyastar2d {v_anchor} (C++ A*, looped)",
+            n_q,
+            "-",
+            t_anchor,
+            qps_anchor,
+            1.0,
+            "reference",
+        ),
+        (
+            f"ours, wavefront vmap over {n_goals} goals (unit corners)",
+            n_q,
+            n_goals,
+            t_ours,
+            qps_ours,
+            qps_ours / qps_anchor,
+            f"equal (max diff {diff:.1e} m)" if equal else f"DIFFER {diff:.3g} m",
+        ),
+        (
+            f"ours, wavefront vmap over {n_goals} goals (sqrt2 corners)",
+            n_q,
+            n_goals,
+            t_eucl,
+            n_q / t_eucl,
+            n_q / t_eucl / qps_anchor,
+            f"optimal; pyastar2d paths {100 * excess:.1f}% longer",
+        ),
+        *[
+            (
+                f"ours, wavefront vmap over {k} goals (unit corners)",
+                n_q,
+                k,
+                t,
+                n_q / t,
+                n_q / t / qps_anchor,
+                "-",
+            )
+            for k, t in sorted(sharing.items())
+        ],
+        (
+            "ours, host A* one query at a time",
+            n_single,
+            "-",
+            statistics.median(lat_astar),
+            1 / statistics.median(lat_astar),
+            1 / statistics.median(lat_astar) / (1 / statistics.median(lat_anchor)),
+            "equal" if astar_equal else "DIFFER",
+        ),
+        (
+            "pyastar2d, same single queries",
+            n_single,
+            "-",
+            statistics.median(lat_anchor),
+            1 / statistics.median(lat_anchor),
+            1.0,
+            "-",
+        ),
+        (
+            "ours, one wavefront field per query",
+            len(lat_field),
+            len(lat_field),
+            statistics.median(lat_field),
+            1 / statistics.median(lat_field),
+            1 / statistics.median(lat_field) / (1 / statistics.median(lat_anchor)),
+            "-",
+        ),
     ]
     for name, q, f, t, qps, ratio, lengths in rows:
         print(f"| {name} | {q} | {f} | {t:.4f} | {qps:.1f} | {ratio:.2f} | {lengths} |")
     print("(single-query rows: median latency per query in the 'median s' column)")
-    print(json.dumps({
-        "benchmark": "planning", "metric": f"queries_per_s_{n_q}_queries_{n_goals}_goals",
-        "ours": qps_ours, "anchor": qps_anchor, "anchor_name": "pyastar2d (C++ A*, looped, allow_diagonal)",
-        "ratio": qps_ours / qps_anchor, "higher_is_better": True, "anchor_version": v_anchor,
-        "cores_ours": os.cpu_count(), "cores_anchor": 1, "lengths_equal": bool(equal and astar_equal),
-        "max_length_diff_m": diff, "queries_per_field": per_goal,
-        "ratio_by_goals": {str(k): n_q / t / qps_anchor for k, t in sorted(sharing.items())},
-        "single_query_astar_ms": 1e3 * statistics.median(lat_astar),
-        "single_query_pyastar2d_ms": 1e3 * statistics.median(lat_anchor),
-        "single_query_wavefront_ms": 1e3 * statistics.median(lat_field),
-        "pyastar2d_euclidean_excess": excess, "map_cells": list(grid.shape),
-        "map_slam_s": build["slam_time_s"], "compile_s": compile_s, "quick": bool(args.quick),
-    }))
+    print(
+        json.dumps(
+            {
+                "benchmark": "planning",
+                "metric": f"queries_per_s_{n_q}_queries_{n_goals}_goals",
+                "ours": qps_ours,
+                "anchor": qps_anchor,
+                "anchor_name": "pyastar2d (C++ A*, looped, allow_diagonal)",
+                "ratio": qps_ours / qps_anchor,
+                "higher_is_better": True,
+                "anchor_version": v_anchor,
+                "cores_ours": os.cpu_count(),
+                "cores_anchor": 1,
+                "lengths_equal": bool(equal and astar_equal),
+                "max_length_diff_m": diff,
+                "queries_per_field": per_goal,
+                "ratio_by_goals": {
+                    str(k): n_q / t / qps_anchor for k, t in sorted(sharing.items())
+                },
+                "single_query_astar_ms": 1e3 * statistics.median(lat_astar),
+                "single_query_pyastar2d_ms": 1e3 * statistics.median(lat_anchor),
+                "single_query_wavefront_ms": 1e3 * statistics.median(lat_field),
+                "pyastar2d_euclidean_excess": excess,
+                "map_cells": list(grid.shape),
+                "map_slam_s": build["slam_time_s"],
+                "compile_s": compile_s,
+                "quick": bool(args.quick),
+            }
+        )
+    )
     return 0
 
 

@@ -18,8 +18,18 @@ import os
 import time
 
 PUBLISHED = {  # Hess et al. 2016: mean relations error and real-time factor
-    "intel": {"trans_m": 0.0229, "rot_deg": 0.453, "realtime": 2691 / 179, "kummerle_trans_m": 0.031},
-    "fr079": {"trans_m": 0.0452, "rot_deg": 0.538, "realtime": 1061 / 62, "kummerle_trans_m": 0.056},
+    "intel": {
+        "trans_m": 0.0229,
+        "rot_deg": 0.453,
+        "realtime": 2691 / 179,
+        "kummerle_trans_m": 0.031,
+    },
+    "fr079": {
+        "trans_m": 0.0452,
+        "rot_deg": 0.538,
+        "realtime": 1061 / 62,
+        "kummerle_trans_m": 0.056,
+    },
 }
 
 
@@ -35,8 +45,12 @@ def _run(name, max_scans, backend, odometry):
     log = read_carmen(data_path("lidar", "radish", f"{name}.clf.bz2"), max_scans=max_scans)
     rel = read_relations(data_path("lidar", "relations", f"{name}.relations"))
     t0 = time.perf_counter()
-    res = run_slam(log, SlamConfig(backend=backend, odometry=odometry),
-                   relations=(rel.t1, rel.t2, rel.delta), build_map=True)
+    res = run_slam(
+        log,
+        SlamConfig(backend=backend, odometry=odometry),
+        relations=(rel.t1, rel.t2, rel.delta),
+        build_map=True,
+    )
     s = res.summary()
     s["wall_s"] = time.perf_counter() - t0
     s.update(log=name, backend=backend, odometry=odometry)
@@ -57,9 +71,24 @@ def main(argv=None) -> int:
         for name in ("intel", "fr079"):
             for backend in ("jax", "gtsam"):
                 runs.append(_run(name, args.max_scans, backend, "wheel"))
-    print(f"jaxslam {getattr(jaxslam, '__version__', '?')}; cores: {os.cpu_count()} (machine shared)")
-    hdr = ("log", "backend", "scans", "trans m", "rot deg", "wheel m", "RTF", "RTF excl. compile",
-           "compile s", "scans/s", "Carto m", "Carto deg", "Carto RTF (published)")
+    print(
+        f"jaxslam {getattr(jaxslam, '__version__', '?')}; cores: {os.cpu_count()} (machine shared)"
+    )
+    hdr = (
+        "log",
+        "backend",
+        "scans",
+        "trans m",
+        "rot deg",
+        "wheel m",
+        "RTF",
+        "RTF excl. compile",
+        "compile s",
+        "scans/s",
+        "Carto m",
+        "Carto deg",
+        "Carto RTF (published)",
+    )
     print("| " + " | ".join(hdr) + " |")
     print("|" + "---|" * len(hdr))
     for r in runs:
@@ -72,16 +101,27 @@ def main(argv=None) -> int:
             f"| {r['scans_per_s']:.1f} | {p['trans_m']} | {p['rot_deg']} | {p['realtime']:.1f} |"
         )
     intel = next(r for r in runs if r["log"] == "intel")
-    print(json.dumps({
-        "benchmark": "slam", "metric": "realtime_factor_intel" + ("_prefix" if args.quick else ""),
-        "ours": intel["realtime_factor"], "anchor": PUBLISHED["intel"]["realtime"],
-        "anchor_name": "Cartographer (published, Hess et al. 2016, Xeon E5-1650)",
-        "ratio": intel["realtime_factor"] / 15.0, "higher_is_better": True,
-        "anchor_version": "published 2016", "cores_ours": os.cpu_count(), "cores_anchor": "6 (published)",
-        "relations_trans_m": intel.get("relations_trans_m"), "relations_rot_deg": intel.get("relations_rot_deg"),
-        "relations_used": intel.get("relations_used"), "scans": intel["scans"],
-        "compile_s": intel["compile_s"],
-    }))
+    print(
+        json.dumps(
+            {
+                "benchmark": "slam",
+                "metric": "realtime_factor_intel" + ("_prefix" if args.quick else ""),
+                "ours": intel["realtime_factor"],
+                "anchor": PUBLISHED["intel"]["realtime"],
+                "anchor_name": "Cartographer (published, Hess et al. 2016, Xeon E5-1650)",
+                "ratio": intel["realtime_factor"] / 15.0,
+                "higher_is_better": True,
+                "anchor_version": "published 2016",
+                "cores_ours": os.cpu_count(),
+                "cores_anchor": "6 (published)",
+                "relations_trans_m": intel.get("relations_trans_m"),
+                "relations_rot_deg": intel.get("relations_rot_deg"),
+                "relations_used": intel.get("relations_used"),
+                "scans": intel["scans"],
+                "compile_s": intel["compile_s"],
+            }
+        )
+    )
     return 0
 
 

@@ -46,7 +46,9 @@ def data_path(*parts: str) -> Path:
     """
     p = data_root().joinpath(*parts)
     if not p.exists():
-        raise DataNotFoundError(f"data file not found: {p} (data root from ${_ENV} or ../shared/data)")
+        raise DataNotFoundError(
+            f"data file not found: {p} (data root from ${_ENV} or ../shared/data)"
+        )
     return p
 
 

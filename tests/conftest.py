@@ -5,7 +5,8 @@
   that the output dtype follows.
 - ``data_file(*parts)`` returns the path of a shared data file, skipping with a clear reason when it
   is absent, or failing when ``JAXSLAM_REQUIRE_DATA=1`` (CI).
-- A persistent compilation cache under ``.jax_cache`` makes repeated local runs faster.
+- A persistent compilation cache under ``.jax_cache`` makes repeated local runs faster, and XLA
+  compiles at backend optimisation level 1 (see below).
 """
 
 from __future__ import annotations
@@ -13,7 +14,15 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jax
+# The suite's time is mostly XLA compiling; LLVM's lighter optimisation level compiles faster and
+# gives the same numbers (XLA's CPU code has no fast-math either way). Set before JAX starts its
+# backend; a caller's own level is kept. Subprocesses and notebook kernels inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1"
+    ).strip()
+
+import jax  # noqa: E402
 import pytest
 
 jax.config.update("jax_enable_x64", True)

@@ -18,7 +18,9 @@ def test_joseph_equals_textbook_kalman():
     n, m = 5, 2
     x, P = rng.normal(size=n), _spd(rng, n)
     H, R, v = rng.normal(size=(m, n)), _spd(rng, m), rng.normal(size=m)
-    xn, Pn, S = joseph_update(jnp.asarray(x), jnp.asarray(P), jnp.asarray(v), jnp.asarray(H), jnp.asarray(R))
+    xn, Pn, S = joseph_update(
+        jnp.asarray(x), jnp.asarray(P), jnp.asarray(v), jnp.asarray(H), jnp.asarray(R)
+    )
     S_ref = H @ P @ H.T + R
     K = P @ H.T @ np.linalg.inv(S_ref)
     np.testing.assert_allclose(S, S_ref, rtol=1e-12)
@@ -29,9 +31,18 @@ def test_joseph_equals_textbook_kalman():
 def test_logpdf_and_mahalanobis_match_scipy():
     rng = np.random.default_rng(1)
     S, v = _spd(rng, 3), rng.normal(size=3)
-    np.testing.assert_allclose(gaussian_logpdf(jnp.asarray(v), jnp.asarray(S)), multivariate_normal(np.zeros(3), S).logpdf(v), rtol=1e-12)
-    np.testing.assert_allclose(mahalanobis2(jnp.asarray(v), jnp.asarray(S)), v @ np.linalg.solve(S, v), rtol=1e-12)
+    np.testing.assert_allclose(
+        gaussian_logpdf(jnp.asarray(v), jnp.asarray(S)),
+        multivariate_normal(np.zeros(3), S).logpdf(v),
+        rtol=1e-12,
+    )
+    np.testing.assert_allclose(
+        mahalanobis2(jnp.asarray(v), jnp.asarray(S)), v @ np.linalg.solve(S, v), rtol=1e-12
+    )
     g = jax.grad(lambda s: gaussian_logpdf(jnp.asarray(v), s * jnp.asarray(S)))(1.0)
     eps = 1e-6
-    fd = (float(gaussian_logpdf(jnp.asarray(v), (1 + eps) * jnp.asarray(S))) - float(gaussian_logpdf(jnp.asarray(v), (1 - eps) * jnp.asarray(S)))) / (2 * eps)
+    fd = (
+        float(gaussian_logpdf(jnp.asarray(v), (1 + eps) * jnp.asarray(S)))
+        - float(gaussian_logpdf(jnp.asarray(v), (1 - eps) * jnp.asarray(S)))
+    ) / (2 * eps)
     np.testing.assert_allclose(g, fd, rtol=1e-6)

@@ -96,6 +96,11 @@ def test_summary_jsonable(tmp_path, monkeypatch):
     assert isinstance(peak, float) and peak > 10
     # the keys every command's summary has (outside a command: no name, no options, no clock)
     common = {k: got.pop(k) for k in ("command", "version", "inputs", "outputs", "time_s")}
-    assert common == {"command": None, "version": jaxslam.__version__, "inputs": {}, "time_s": None,
-                      "outputs": [{"path": "x.png", "kind": "picture"}, {"path": "y.npz", "kind": "checkpoint"}]}
+    assert common == {
+        "command": None,
+        "version": jaxslam.__version__,
+        "inputs": {},
+        "time_s": None,
+        "outputs": [{"path": "x.png", "kind": "picture"}, {"path": "y.npz", "kind": "checkpoint"}],
+    }
     assert got == {"a": 1.5, "b": [0, 1, 2], "c": None}

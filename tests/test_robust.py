@@ -36,7 +36,10 @@ def test_weight_is_twice_the_loss_derivative(kernel, dtype):
 
 def test_kernel_names():
     assert canonical_kernel("gm") == "geman_mcclure"
-    np.testing.assert_array_equal(robust_weight("gm", jnp.asarray(S), 0.7), robust_weight("geman_mcclure", jnp.asarray(S), 0.7))
+    np.testing.assert_array_equal(
+        robust_weight("gm", jnp.asarray(S), 0.7),
+        robust_weight("geman_mcclure", jnp.asarray(S), 0.7),
+    )
     with pytest.raises(ConfigError, match="unknown robust kernel 'tukey'"):
         robust_weight("tukey", jnp.asarray(S), 1.0)
     with pytest.raises(ConfigError):
@@ -56,4 +59,6 @@ def test_safe_numerics():
     inv, det = inv2x2(jnp.asarray(Z))
     np.testing.assert_allclose(inv, np.linalg.inv(Z), rtol=1e-6)
     np.testing.assert_allclose(det, np.linalg.det(Z), rtol=1e-6)
-    np.testing.assert_allclose(np.reshape(inv2x2_entries(*Z.ravel()), (2, 2)), np.linalg.inv(Z), rtol=1e-12)
+    np.testing.assert_allclose(
+        np.reshape(inv2x2_entries(*Z.ravel()), (2, 2)), np.linalg.inv(Z), rtol=1e-12
+    )

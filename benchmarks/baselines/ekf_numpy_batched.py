@@ -65,7 +65,9 @@ def _inv_observe(r, y):
     return p, L_r, Rot @ P_y
 
 
-def run_ekf_batched(pose0, controls, z, mask, Q, S, *, gate=9.0, init="one", joseph=True, truth=None):
+def run_ekf_batched(
+    pose0, controls, z, mask, Q, S, *, gate=9.0, init="one", joseph=True, truth=None
+):
     """R EKF-SLAM runs of T steps with N landmarks at once (row k of ``z[:, t]`` is landmark k).
 
     Args:
@@ -177,8 +179,14 @@ def run_ekf_batched_chunks(pose0, controls, z, mask, Q, S, *, batch_size=32, **k
     truth = kw.pop("truth", None)
     outs = [
         run_ekf_batched(
-            pose0, controls[a : a + batch_size], z[a : a + batch_size], mask[a : a + batch_size], Q, S,
-            truth=None if truth is None else truth[a : a + batch_size], **kw,
+            pose0,
+            controls[a : a + batch_size],
+            z[a : a + batch_size],
+            mask[a : a + batch_size],
+            Q,
+            S,
+            truth=None if truth is None else truth[a : a + batch_size],
+            **kw,
         )
         for a in range(0, R_, batch_size)
     ]

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from jaxslam.errors import ConfigError
 from jaxslam.io.atomic import write_text_atomic
 
 __all__ = [
@@ -79,7 +80,9 @@ def start_command() -> None:
     _created.clear()
 
 
-def require_file(path: str | Path | None, what: str = "file", *, folder: bool = False) -> Path | None:
+def require_file(
+    path: str | Path | None, what: str = "file", *, folder: bool = False
+) -> Path | None:
     """Check that an input exists (before anything heavy is imported); return it as a Path.
 
     Raises:
@@ -217,7 +220,7 @@ def write_summary(
     }
     for k, v in summary.items():
         if k in ("command", "version", "inputs", "outputs"):
-            raise ValueError(f"summary key {k!r} is set by write_summary")
+            raise ConfigError(f"summary key {k!r} is set by write_summary")
         if k != "time_s" or v is not None:
             data[k] = v
     data = to_jsonable(data)
@@ -246,7 +249,11 @@ def contract_problems(out: str | Path, command: str, others: Iterable[str] = ())
         s = json.loads((out / "summary.json").read_text())
     except (OSError, ValueError) as e:
         return [f"summary.json unreadable: {e}"]
-    bad = [f"{k}: {s.get(k)!r} is not {t}" for k, t in _COMMON_KEYS.items() if not isinstance(s.get(k), t)]
+    bad = [
+        f"{k}: {s.get(k)!r} is not {t}"
+        for k, t in _COMMON_KEYS.items()
+        if not isinstance(s.get(k), t)
+    ]
     if s.get("command") != command:
         bad.append(f"command is {s.get('command')!r}, not {command!r}")
     listed = []
@@ -261,7 +268,9 @@ def contract_problems(out: str | Path, command: str, others: Iterable[str] = ())
     if not listed:
         bad.append("no outputs listed")
     known = {*(Path(p).name for p in listed if not Path(p).is_absolute()), "summary.json", *others}
-    bad += [f"{f.name} is in the folder but not listed" for f in out.iterdir() if f.name not in known]
+    bad += [
+        f"{f.name} is in the folder but not listed" for f in out.iterdir() if f.name not in known
+    ]
     return bad
 
 
@@ -272,14 +281,18 @@ def peak_rss_mb() -> float | None:
     except ImportError:  # not on POSIX
         return None
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024  # bytes on macOS, KiB on Linux
+    return (
+        peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
+    )  # bytes on macOS, KiB on Linux
 
 
 def progress(iterable=None, *, total=None, desc: str = "", disable: bool | None = None):
     """A tqdm progress bar on stderr (disabled when stderr is not a terminal unless forced)."""
     from tqdm.auto import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, file=sys.stderr, disable=disable, dynamic_ncols=True)
+    return tqdm(
+        iterable, total=total, desc=desc, file=sys.stderr, disable=disable, dynamic_ncols=True
+    )
 
 
 def fail(message: str, code: int = 2) -> int:

@@ -21,13 +21,21 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="sim: Monte Carlo on the simulated cloister (NEES, RMSE); utias: UTIAS MRCLAM 1 "
         "(Vicon truth); victoria: Victoria Park (GPS); real data from $JAXSLAM_DATA/ekf",
     )  # fmt: skip
-    p.add_argument("--robot", type=int, default=1, help="UTIAS robot number (1-5; 1 and 2 are shared)")
+    p.add_argument(
+        "--robot", type=int, default=1, help="UTIAS robot number (1-5; 1 and 2 are shared)"
+    )
     p.add_argument("--runs", type=int, default=100, help="Monte Carlo runs (sim)")
     p.add_argument("--steps", type=int, default=200, help="steps per simulated run")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated runs' noise")
-    p.add_argument("--max-range", type=float, default=float("inf"), help="sensor range limit (sim), metres")
-    p.add_argument("--t-end", type=float, default=None,
-                   help="stop the real-data run at this time (s); default: the whole log")
+    p.add_argument(
+        "--max-range", type=float, default=float("inf"), help="sensor range limit (sim), metres"
+    )
+    p.add_argument(
+        "--t-end",
+        type=float,
+        default=None,
+        help="stop the real-data run at this time (s); default: the whole log",
+    )
     p.add_argument(
         "--filter", choices=["fej", "standard"], default=None,
         help="fej: first-estimates Jacobian EKF (consistent); standard: Jacobians at the current "
@@ -70,7 +78,11 @@ def _note(s: dict) -> str:
                 f"{s['mean_landmark_rmse_m']:.3f} m over {s['runs']} runs")  # fmt: skip
     if s["dataset"] == "utias":
         return f"ATE {s['ate_m']:.2f} m (odometry {s['odometry_ate_m']:.2f} m), {s['landmarks']} landmarks"
-    over = f", LANDMARK CAPACITY HIT: {s['overflow']} new landmarks refused" if s.get("overflow") else ""
+    over = (
+        f", LANDMARK CAPACITY HIT: {s['overflow']} new landmarks refused"
+        if s.get("overflow")
+        else ""
+    )
     return (f"RMSE vs GPS {s['rmse_gps_m']:.2f} m, {s['landmarks']} landmarks, "
             f"{s['removed_tentative']} tentative ones removed{over}")  # fmt: skip
 
@@ -99,7 +111,9 @@ def _monte_carlo_with_progress(key, runs: int, params, sc, cfg, batch_size: int 
         if done == 0:
             clock["compile_s"] = time.perf_counter() - clock["t0"]
             clock["t1"] = time.perf_counter()
-            bar.set_description(f"Monte Carlo ({runs} runs, compiled in {clock['compile_s']:.1f} s)")
+            bar.set_description(
+                f"Monte Carlo ({runs} runs, compiled in {clock['compile_s']:.1f} s)"
+            )
             bar.refresh()
             return
         bar.update(done - clock["done"])
@@ -119,14 +133,18 @@ def _step_bar(desc: str):
     def cb(done: int, total: int) -> None:
         if bar.total != total:
             bar.reset(total=total)
-            bar.set_description(f"{desc} (loaded and compiled in {time.perf_counter() - state['t0']:.1f} s)")
+            bar.set_description(
+                f"{desc} (loaded and compiled in {time.perf_counter() - state['t0']:.1f} s)"
+            )
         bar.update(done - state["done"])
         state["done"] = done
 
     return bar, cb
 
 
-def run_sim(args, *, runs: int, steps: int, seed: int, max_range: float = float("inf")) -> tuple[dict, list]:
+def run_sim(
+    args, *, runs: int, steps: int, seed: int, max_range: float = float("inf")
+) -> tuple[dict, list]:
     import jax
     import numpy as np
 
@@ -151,11 +169,19 @@ def run_sim(args, *, runs: int, steps: int, seed: int, max_range: float = float(
     st, info, sim = run_simulated(key, params, sc, cfg)
     lm, covs, mask = (np.asarray(a) for a in landmark_estimates(st))
     plot_slam_map(
-        out / "ekf_map.png", true_traj=np.asarray(sim.truth), est_traj=np.asarray(info.pose),
-        true_landmarks=np.asarray(sim.landmarks), est_landmarks=lm, est_landmark_covs=covs, mask=mask,
-        est_pose_cov=np.asarray(st.P[:3, :3]), title=f"EKF-SLAM, cloister world, {steps} steps",
+        out / "ekf_map.png",
+        true_traj=np.asarray(sim.truth),
+        est_traj=np.asarray(info.pose),
+        true_landmarks=np.asarray(sim.landmarks),
+        est_landmarks=lm,
+        est_landmark_covs=covs,
+        mask=mask,
+        est_pose_cov=np.asarray(st.P[:3, :3]),
+        title=f"EKF-SLAM, cloister world, {steps} steps",
     )
-    mc, compile_s, elapsed = _monte_carlo_with_progress(jax.random.fold_in(key, 1), runs, params, sc, cfg)
+    mc, compile_s, elapsed = _monte_carlo_with_progress(
+        jax.random.fold_in(key, 1), runs, params, sc, cfg
+    )
     frac, avg, band = nees_in_band_fraction(np.asarray(mc.nees))
     plot_nees(out / "nees.png", avg, band, runs, frac)
     return {
@@ -168,7 +194,9 @@ def run_sim(args, *, runs: int, steps: int, seed: int, max_range: float = float(
         "nees_band": list(band),
         "mean_nees": float(np.nanmean(avg)),
         "mean_landmark_rmse_m": float(np.mean(mc.landmark_rmse)),
-        "mean_final_position_error_m": float(np.mean(np.linalg.norm(np.asarray(mc.final_pose_error)[:, :2], axis=1))),
+        "mean_final_position_error_m": float(
+            np.mean(np.linalg.norm(np.asarray(mc.final_pose_error)[:, :2], axis=1))
+        ),
         "monte_carlo_time_s": elapsed,
         "monte_carlo_compile_s": compile_s,
     }, ["ekf_map.png", "nees.png"]
@@ -225,7 +253,10 @@ def run_victoria_cli(args, *, t_end) -> tuple[dict, list]:
     out = prepare_out(args.out, args)
     plot_trajectories(
         out / "victoria_trajectories.png",
-        {"EKF-SLAM (aligned to GPS)": r.estimate_aligned, "dead reckoning (aligned)": r.odometry_aligned},
+        {
+            "EKF-SLAM (aligned to GPS)": r.estimate_aligned,
+            "dead reckoning (aligned)": r.odometry_aligned,
+        },
         landmarks={"GPS": r.gps[:, 1:3], "trees (EKF)": r.landmarks_aligned},
         title=f"Victoria Park: RMSE vs GPS {r.rmse_gps_m:.2f} m, {r.landmarks} landmarks",
     )

@@ -28,10 +28,18 @@ def register(subparsers) -> None:
     p.add_argument(
         "--max-distance", type=float, default=1.0, help="max correspondence distance (m)"
     )
-    p.add_argument("--max-iterations", type=int, default=None,
-                   help="ICP iterations at most (default: the method's preset; 60 for p2p)")
-    p.add_argument("--kernel", choices=["none", "huber", "cauchy", "geman_mcclure"], default="none",
-                   help="robust kernel on the residuals")
+    p.add_argument(
+        "--max-iterations",
+        type=int,
+        default=None,
+        help="ICP iterations at most (default: the method's preset; 60 for p2p)",
+    )
+    p.add_argument(
+        "--kernel",
+        choices=["none", "huber", "cauchy", "geman_mcclure"],
+        default="none",
+        help="robust kernel on the residuals",
+    )
     p.add_argument("--kernel-scale", type=float, default=1.0, help="robust kernel scale (m)")
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)

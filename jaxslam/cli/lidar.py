@@ -23,8 +23,12 @@ def register(subparsers) -> None:
     )
     e.add_argument("--seed", type=int, default=0, help="seed of the scene and of the faults")
     e.add_argument("--no-delay", action="store_true", help="send as fast as the client reads")
-    e.add_argument("--max-packets", type=int, default=None,
-                   help="stop streaming after N measurement packets (default: no limit)")
+    e.add_argument(
+        "--max-packets",
+        type=int,
+        default=None,
+        help="stop streaming after N measurement packets (default: no limit)",
+    )
     e.add_argument(
         "--out", default=None,
         help="folder for summary.json and world.png, written on exit (default: nothing is written)",
@@ -60,7 +64,9 @@ def register(subparsers) -> None:
     e.set_defaults(func=run_emulate)
 
     r = sub.add_parser("record", help="record scans from a device into DIR/scans.npz")
-    r.add_argument("--port", required=True, help="serial port of the device (or the emulator's pty)")
+    r.add_argument(
+        "--port", required=True, help="serial port of the device (or the emulator's pty)"
+    )
     r.add_argument("--baudrate", type=int, default=115200, help="serial speed (A1: 115200)")
     r.add_argument("--scans", type=int, default=10, help="revolutions to record")
     r.add_argument("--express", action="store_true", help="express scans (~720 samples per turn)")
@@ -69,9 +75,15 @@ def register(subparsers) -> None:
         action="store_true",
         help="express: decode a capsule whose successor was lost with the last angle step",
     )
-    r.add_argument("--motor", choices=["dtr", "pwm", "both", "none"], default="dtr",
-                   help="how the motor is spun: DTR line (A1 adapter), PWM command, both, or not")
-    r.add_argument("--timeout", type=float, default=2.0, help="seconds without data that end a read")
+    r.add_argument(
+        "--motor",
+        choices=["dtr", "pwm", "both", "none"],
+        default="dtr",
+        help="how the motor is spun: DTR line (A1 adapter), PWM command, both, or not",
+    )
+    r.add_argument(
+        "--timeout", type=float, default=2.0, help="seconds without data that end a read"
+    )
     r.add_argument(
         "--reconnect",
         type=int,
@@ -81,7 +93,9 @@ def register(subparsers) -> None:
         "doubling to 8 s); what was recorded is kept either way",
     )
     r.add_argument(
-        "--out", required=True, help="output folder: scans.npz (the recording), scans.png, summary.json"
+        "--out",
+        required=True,
+        help="output folder: scans.npz (the recording), scans.png, summary.json",
     )
     r.set_defaults(func=run_record)
 
@@ -99,7 +113,9 @@ def register(subparsers) -> None:
     )  # fmt: skip
     c.add_argument("reference", help="calibration table (CSV; layouts above)")
     c.add_argument("--tol-angle", type=float, default=0.5, help="angle tolerance, degrees")
-    c.add_argument("--tol-distance", type=float, default=5.0, help="distance tolerance, millimetres")
+    c.add_argument(
+        "--tol-distance", type=float, default=5.0, help="distance tolerance, millimetres"
+    )
     c.add_argument(
         "--step", type=float, default=100.0, help="nominal step between distance sets (mm)"
     )
@@ -124,9 +140,11 @@ def run_emulate(args: argparse.Namespace) -> int:
         raise ConfigError(f"--speed must be > 0, got {args.speed}")
     if args.people < 0:
         raise ConfigError(f"--people must be >= 0, got {args.people}")
-    needs_world = [
-        f"--{k}" for k in ("start", "route", "truth") if getattr(args, k) is not None
-    ] + (["--people"] if args.people else []) + (["--explore"] if args.explore else [])
+    needs_world = (
+        [f"--{k}" for k in ("start", "route", "truth") if getattr(args, k) is not None]
+        + (["--people"] if args.people else [])
+        + (["--explore"] if args.explore else [])
+    )
     if args.world is None and needs_world:
         raise ConfigError(f"{', '.join(needs_world)} need --world (a map_server YAML)")
     if args.explore and args.route is not None:
@@ -213,7 +231,8 @@ def run_emulate(args: argparse.Namespace) -> int:
                 "error": repr(emu.error) if emu.error else None,
             },
             args,
-            outputs=[png.name] + ([(_outside(out, args.truth), "trajectory")] if args.truth else []),
+            outputs=[png.name]
+            + ([(_outside(out, args.truth), "trajectory")] if args.truth else []),
             note=f"served {log.packets} packets",
         )
     else:

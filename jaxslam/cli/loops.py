@@ -19,8 +19,12 @@ def register(subparsers) -> None:
         description=__doc__,
     )
     p.add_argument("log", help="CARMEN log file, or a name of the shared logs (e.g. intel, aces)")
-    p.add_argument("--method", choices=("scancontext", "adaboost"), default="scancontext",
-                   help="Scan Context descriptors, or AdaBoost on scan-pair features (trained on --train)")
+    p.add_argument(
+        "--method",
+        choices=("scancontext", "adaboost"),
+        default="scancontext",
+        help="Scan Context descriptors, or AdaBoost on scan-pair features (trained on --train)",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--gt-dist", type=float, default=2.0, help="ground-truth loop radius, m")
     p.add_argument("--exclude-recent", type=int, default=50, help="frames a query may not match")
@@ -32,10 +36,16 @@ def register(subparsers) -> None:
         "at or above, default 0.5)",
     )
     p.add_argument("--max-range", type=float, default=20.0, help="descriptor / feature radius, m")
-    p.add_argument("--num-candidates", type=int, default=10,
-                   help="scancontext: ring-key nearest neighbours checked per query")
+    p.add_argument(
+        "--num-candidates",
+        type=int,
+        default=10,
+        help="scancontext: ring-key nearest neighbours checked per query",
+    )
     p.add_argument("--fast", action="store_true", help="sector-key pre-alignment search")
-    p.add_argument("--max-scans", type=int, default=None, help="read only the first N scans (default: all)")
+    p.add_argument(
+        "--max-scans", type=int, default=None, help="read only the first N scans (default: all)"
+    )
     p.add_argument("--stride", type=int, default=1, help="adaboost: use every k-th scan")
     p.add_argument(
         "--train",
@@ -59,7 +69,9 @@ def _resolve_log(name: str) -> Path:
             return data_path("lidar", "carmen2d", cand)
         except DataNotFoundError:
             continue
-    raise DataFileNotFoundError(name, "log does not exist (neither a file nor a shared CARMEN log name)")
+    raise DataFileNotFoundError(
+        name, "log does not exist (neither a file nor a shared CARMEN log name)"
+    )
 
 
 def run(args) -> int:
@@ -209,7 +221,9 @@ def run(args) -> int:
         accepted=int(np.sum(res.accepted)),
         accepted_correct=int(np.sum(res.accepted & correct)),
     )
-    written = ["pr.png", "loops.png", "loops.csv"] + (["roc.png"] if args.method == "adaboost" else [])
+    written = ["pr.png", "loops.png", "loops.csv"] + (
+        ["roc.png"] if args.method == "adaboost" else []
+    )
     note = f"{summary['accepted']} loops accepted ({summary['accepted_correct']} correct), F1 max {summary['f1_max']:.3f}"
     write_summary(out, summary, args, outputs=written, note=note)
     return 0

@@ -83,7 +83,9 @@ def _wrap(text: str | None) -> str | None:
     if not text:
         return text
     paras = text.strip("\n").split("\n\n")
-    return "\n\n".join(p if "\n" in p else textwrap.fill(p, 90, break_on_hyphens=False) for p in paras)
+    return "\n\n".join(
+        p if "\n" in p else textwrap.fill(p, 90, break_on_hyphens=False) for p in paras
+    )
 
 
 def _finish(parser: argparse.ArgumentParser, name: str) -> None:
@@ -135,8 +137,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     _common.start_command()
     try:
-        if getattr(args, "out", None) is not None:  # refuse another command's folder before any work
-            _common.check_out(args.out, _common.command_name(args), bool(getattr(args, "force", False)))
+        if (
+            getattr(args, "out", None) is not None
+        ):  # refuse another command's folder before any work
+            _common.check_out(
+                args.out, _common.command_name(args), bool(getattr(args, "force", False))
+            )
         return int(args.func(args) or 0)
     except JaxSlamError as e:
         _common.remove_created_folders()

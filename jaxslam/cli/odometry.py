@@ -21,7 +21,9 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     p = subparsers.add_parser("odometry", help="ICP odometry over a CARMEN log or KITTI scans")
     p.add_argument("log", help="CARMEN log (.log / .log.gz) or a folder of KITTI .bin scans")
-    p.add_argument("--max-scans", type=int, default=None, help="use only the first N scans (default: all)")
+    p.add_argument(
+        "--max-scans", type=int, default=None, help="use only the first N scans (default: all)"
+    )
     p.add_argument("--chunk", type=int, default=100, help="scans per compiled lax.scan call")
     p.add_argument(
         "--times",

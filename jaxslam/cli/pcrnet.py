@@ -29,8 +29,12 @@ def register(subparsers) -> None:
     t.add_argument(
         "--steps", type=int, default=None, help="optimiser steps (default: the width's preset)"
     )
-    t.add_argument("--width", choices=["tiny", "small", "full"], default="small",
-                   help="network size preset (tiny: seconds on a CPU; full: the paper's widths)")
+    t.add_argument(
+        "--width",
+        choices=["tiny", "small", "full"],
+        default="small",
+        help="network size preset (tiny: seconds on a CPU; full: the paper's widths)",
+    )
     t.add_argument("--seed", type=int, default=0, help="seed of the weights and training pairs")
     t.add_argument(
         "--points", type=int, default=None, help="points per cloud (default: the preset's)"
@@ -89,8 +93,14 @@ def run_train(args: argparse.Namespace) -> int:
     out = prepare_out(args.out, args)
     save_checkpoint(out / "checkpoint.npz", result.params, model, summary)
     _plot_losses(result, out / "loss_curve.png")
-    write_summary(out, summary, args, outputs=[("checkpoint.npz", "checkpoint"), "loss_curve.png"],
-                  note=f"{summary.get('steps')} steps" + (", interrupted" if summary.get("interrupted") else ""))
+    write_summary(
+        out,
+        summary,
+        args,
+        outputs=[("checkpoint.npz", "checkpoint"), "loss_curve.png"],
+        note=f"{summary.get('steps')} steps"
+        + (", interrupted" if summary.get("interrupted") else ""),
+    )
     return 0
 
 
@@ -150,8 +160,13 @@ def run_eval(args: argparse.Namespace) -> int:
     summary["trained_here"] = trained_here
     out = prepare_out(args.out, args)
     _plot_errors(evaluation, out / "errors.png")
-    write_summary(out, summary, args, outputs=["errors.png"],
-                  note=f"{len(evaluation.tables)} datasets, table above")
+    write_summary(
+        out,
+        summary,
+        args,
+        outputs=["errors.png"],
+        note=f"{len(evaluation.tables)} datasets, table above",
+    )
     return 0
 
 

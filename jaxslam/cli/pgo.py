@@ -25,10 +25,18 @@ def register(subparsers) -> None:
         "3 the cost or the linear system became non-finite.",
     )
     p.add_argument("file", help="g2o or TORO file (VERTEX_SE2/EDGE_SE2, SE3:QUAT, EDGE2/EDGE3 ...)")
-    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax",
-                   help="jax: this library's sparse solver; gtsam: GTSAM's optimiser on the same graph")
-    p.add_argument("--method", choices=("lm", "gn"), default="lm",
-                   help="lm: Levenberg-Marquardt; gn: Gauss-Newton (no damping)")
+    p.add_argument(
+        "--backend",
+        choices=("jax", "gtsam"),
+        default="jax",
+        help="jax: this library's sparse solver; gtsam: GTSAM's optimiser on the same graph",
+    )
+    p.add_argument(
+        "--method",
+        choices=("lm", "gn"),
+        default="lm",
+        help="lm: Levenberg-Marquardt; gn: Gauss-Newton (no damping)",
+    )
     p.add_argument(
         "--robust",
         choices=("none", "huber", "cauchy", "gm", "dcs"),
@@ -36,9 +44,7 @@ def register(subparsers) -> None:
         help="robust kernel on loop closures (|i-j| != 1)",
     )
     p.add_argument("--robust-k", type=float, default=1.0, help="kernel parameter (whitened units)")
-    p.add_argument(
-        "--max-iterations", type=int, default=100, help="accepted steps at most"
-    )
+    p.add_argument("--max-iterations", type=int, default=100, help="accepted steps at most")
     p.add_argument(
         "--tolerance",
         choices=("gtsam", "tight"),
@@ -47,9 +53,13 @@ def register(subparsers) -> None:
         "by less than 1e-5 (GTSAM's LevenbergMarquardtParams defaults; default); 'tight' uses "
         "1e-10 and 1e-12 (the library's SolverConfig default, for comparisons to many digits)",
     )
-    p.add_argument("--damping", choices=("identity", "diagonal"), default="identity",
-                   help="LM damping: lambda * I (identity, GTSAM's default) or lambda * diag(H) "
-                   "(diagonal, Marquardt's scaling)")
+    p.add_argument(
+        "--damping",
+        choices=("identity", "diagonal"),
+        default="identity",
+        help="LM damping: lambda * I (identity, GTSAM's default) or lambda * diag(H) "
+        "(diagonal, Marquardt's scaling)",
+    )
     p.add_argument(
         "--default-information",
         type=float,

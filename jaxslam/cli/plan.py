@@ -18,14 +18,30 @@ __all__ = ["register", "run"]
 def register(subparsers) -> None:
     p = subparsers.add_parser("plan", help="plan a path on an occupancy map (A*/Dijkstra)")
     p.add_argument("map", help="map_server YAML (e.g. map.yaml written by `jaxslam slam`)")
-    p.add_argument("--start", nargs=2, type=float, required=True, metavar=("X", "Y"),
-                   help="start, metres in the map frame")
-    p.add_argument("--goal", nargs=2, type=float, required=True, metavar=("X", "Y"),
-                   help="goal, metres in the map frame")
+    p.add_argument(
+        "--start",
+        nargs=2,
+        type=float,
+        required=True,
+        metavar=("X", "Y"),
+        help="start, metres in the map frame",
+    )
+    p.add_argument(
+        "--goal",
+        nargs=2,
+        type=float,
+        required=True,
+        metavar=("X", "Y"),
+        help="goal, metres in the map frame",
+    )
     p.add_argument("--radius", type=float, default=0.2, help="robot radius for inflation (m)")
     p.add_argument("--allow-unknown", action="store_true", help="let the path cross unknown cells")
-    p.add_argument("--method", choices=("astar", "dijkstra"), default="astar",
-                   help="astar: A* with the octile heuristic; dijkstra: the same search without it")
+    p.add_argument(
+        "--method",
+        choices=("astar", "dijkstra"),
+        default="astar",
+        help="astar: A* with the octile heuristic; dijkstra: the same search without it",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -37,7 +53,9 @@ def _validate(args: argparse.Namespace) -> Path:
 
     path = require_file(args.map, "map file")
     if not all(math.isfinite(v) for v in (*args.start, *args.goal)):
-        raise ConfigError(f"--start and --goal must be finite numbers, got {args.start} {args.goal}")
+        raise ConfigError(
+            f"--start and --goal must be finite numbers, got {args.start} {args.goal}"
+        )
     if not (math.isfinite(args.radius) and args.radius >= 0):
         raise ConfigError(f"--radius must be >= 0 metres, got {args.radius}")
     return path
@@ -62,15 +80,24 @@ def _plot(out: Path, grid, result, start, goal, method: str) -> Path:
     layer[grid.occupied] = 3
     cmap = ListedColormap(["white", "#c8c8c8", "#f4a6a6", "black"])
     fig, ax = plt.subplots(figsize=(8, 8 * h / max(w, 1) + 0.5))
-    ax.imshow(layer, origin="lower", extent=extent, cmap=cmap, vmin=-0.5, vmax=3.5,
-              interpolation="nearest")
+    ax.imshow(
+        layer,
+        origin="lower",
+        extent=extent,
+        cmap=cmap,
+        vmin=-0.5,
+        vmax=3.5,
+        interpolation="nearest",
+    )
     ax.plot(result.points[:, 0], result.points[:, 1], "b-", lw=1.5, label="path")
     ax.plot(*start, "go", ms=8, label="start")
     ax.plot(*goal, "r*", ms=12, label="goal")
     handles, _ = ax.get_legend_handles_labels()
-    handles += [Patch(color="black", label="occupied"),
-                Patch(color="#f4a6a6", label=f"inflation ({grid.radius:g} m)"),
-                Patch(color="#c8c8c8", label="unknown")]
+    handles += [
+        Patch(color="black", label="occupied"),
+        Patch(color="#f4a6a6", label=f"inflation ({grid.radius:g} m)"),
+        Patch(color="#c8c8c8", label="unknown"),
+    ]
     ax.legend(handles=handles, loc="best", fontsize=8)
     ax.set_xlabel("x (m, map frame)")
     ax.set_ylabel("y (m, map frame)")

@@ -18,33 +18,77 @@ __all__ = ["register", "run"]
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("slam", help="2D laser SLAM over a CARMEN log or a live RPLIDAR")
-    p.add_argument("log", nargs="?", default=None, help="CARMEN log (.log, .log.gz, .clf, .clf.bz2)")
-    p.add_argument("--odometry", choices=("wheel", "none"), default=None,
-                   help="log: wheel (default) or none; live: none (no odometry on the serial line)")
-    p.add_argument("--loops", choices=("search", "scancontext", "both", "none"), default="search",
-                   help="loop closures: search (scan matching near the pose estimate) or none; "
-                   "scancontext/both are not implemented yet")
-    p.add_argument("--backend", choices=("jax", "gtsam"), default="jax",
-                   help="pose-graph solver: this library's (jax) or GTSAM's")
+    p.add_argument(
+        "log", nargs="?", default=None, help="CARMEN log (.log, .log.gz, .clf, .clf.bz2)"
+    )
+    p.add_argument(
+        "--odometry",
+        choices=("wheel", "none"),
+        default=None,
+        help="log: wheel (default) or none; live: none (no odometry on the serial line)",
+    )
+    p.add_argument(
+        "--loops",
+        choices=("search", "scancontext", "both", "none"),
+        default="search",
+        help="loop closures: search (scan matching near the pose estimate) or none; "
+        "scancontext/both are not implemented yet",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("jax", "gtsam"),
+        default="jax",
+        help="pose-graph solver: this library's (jax) or GTSAM's",
+    )
     p.add_argument("--relations", default=None, help="Freiburg .relations file of the log")
-    p.add_argument("--reference", action="store_true",
-                   help="use the log's own FLASER poses as the ATE reference (corrected logs)")
-    p.add_argument("--max-scans", type=int, default=None, help="use only the first N scans (default: all)")
+    p.add_argument(
+        "--reference",
+        action="store_true",
+        help="use the log's own FLASER poses as the ATE reference (corrected logs)",
+    )
+    p.add_argument(
+        "--max-scans", type=int, default=None, help="use only the first N scans (default: all)"
+    )
     live = p.add_argument_group("live (instead of LOG)")
     live.add_argument("--port", default=None, help="RPLIDAR serial port (or the emulator's pty)")
-    live.add_argument("--scans", type=int, default=None, help="stop after N revolutions (default: Ctrl-C)")
-    live.add_argument("--express", action="store_true", help="express scans (~720 samples per turn)")
-    live.add_argument("--initial-pose", type=float, nargs=3, default=None, metavar=("X", "Y", "THETA"),
-                      help="pose of the first scan: outputs in that (world) frame")
+    live.add_argument(
+        "--scans", type=int, default=None, help="stop after N revolutions (default: Ctrl-C)"
+    )
+    live.add_argument(
+        "--express", action="store_true", help="express scans (~720 samples per turn)"
+    )
+    live.add_argument(
+        "--initial-pose",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("X", "Y", "THETA"),
+        help="pose of the first scan: outputs in that (world) frame",
+    )
     live.add_argument("--baudrate", type=int, default=None, help="default 115200 (A1)")
-    live.add_argument("--timeout", type=float, default=None,
-                      help="seconds without data that end the stream (default 2)")
-    live.add_argument("--motor", choices=("dtr", "pwm", "both", "none"), default=None,
-                      help="how the driver spins the motor (default dtr)")
-    live.add_argument("--beams", type=int, default=None,
-                      help="bins per revolution (default 360, 720 with --express)")
-    live.add_argument("--truth", default=None,
-                      help="the emulator's truth CSV (scan,t,x,y,theta): ATE in summary.json")
+    live.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        help="seconds without data that end the stream (default 2)",
+    )
+    live.add_argument(
+        "--motor",
+        choices=("dtr", "pwm", "both", "none"),
+        default=None,
+        help="how the driver spins the motor (default dtr)",
+    )
+    live.add_argument(
+        "--beams",
+        type=int,
+        default=None,
+        help="bins per revolution (default 360, 720 with --express)",
+    )
+    live.add_argument(
+        "--truth",
+        default=None,
+        help="the emulator's truth CSV (scan,t,x,y,theta): ATE in summary.json",
+    )
     p.add_argument("--out", required=True, help="output folder")
     p.set_defaults(func=run)
 
@@ -62,19 +106,41 @@ def _write_outputs(out, res, cfg) -> list:
     index = np.arange(len(res.poses)) if res.scan_index is None else res.scan_index
     rows = np.column_stack([index, res.timestamps, res.poses])
     with atomic_path(out / "trajectory.csv") as tmp:
-        np.savetxt(tmp, rows, delimiter=",", header="scan_index,timestamp,x,y,theta",
-                   comments="", fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f"])
+        np.savetxt(
+            tmp,
+            rows,
+            delimiter=",",
+            header="scan_index,timestamp,x,y,theta",
+            comments="",
+            fmt=["%d", "%.6f", "%.6f", "%.6f", "%.6f"],
+        )
     edges = np.concatenate([res.odometry_edges, res.loop_edges]).reshape(-1, 2)
     meas = np.concatenate([res.odometry_measurements, res.loop_measurements]).reshape(-1, 3)
     info_o = np.diag(1.0 / np.square(cfg.odometry_sigma))
     info_l = np.diag(1.0 / np.square(cfg.loop_sigma))
-    info = np.concatenate([np.repeat(info_o[None], len(res.odometry_edges), 0),
-                           np.repeat(info_l[None], len(res.loop_edges), 0)])
-    write_g2o(out / "graph.g2o", G2OData(
-        dim=2, ids=np.arange(len(res.keyframes)), poses=res.keyframe_poses, edge_i=edges[:, 0],
-        edge_j=edges[:, 1], edge_meas=meas, edge_info=info,
-    ))
-    written = [("trajectory.tum", "trajectory"), ("trajectory.csv", "trajectory"), ("graph.g2o", "graph")]
+    info = np.concatenate(
+        [
+            np.repeat(info_o[None], len(res.odometry_edges), 0),
+            np.repeat(info_l[None], len(res.loop_edges), 0),
+        ]
+    )
+    write_g2o(
+        out / "graph.g2o",
+        G2OData(
+            dim=2,
+            ids=np.arange(len(res.keyframes)),
+            poses=res.keyframe_poses,
+            edge_i=edges[:, 0],
+            edge_j=edges[:, 1],
+            edge_meas=meas,
+            edge_info=info,
+        ),
+    )
+    written = [
+        ("trajectory.tum", "trajectory"),
+        ("trajectory.csv", "trajectory"),
+        ("graph.g2o", "graph"),
+    ]
     if res.grid is not None:
         import matplotlib
 
@@ -98,7 +164,12 @@ def _write_outputs(out, res, cfg) -> list:
         with atomic_path(out / "loops.png") as tmp:
             fig.savefig(tmp, dpi=120)
         plt.close(fig)
-        written += [("map.pgm", "map"), ("map.yaml", "map"), ("map.png", "picture"), ("loops.png", "picture")]
+        written += [
+            ("map.pgm", "map"),
+            ("map.yaml", "map"),
+            ("map.png", "picture"),
+            ("loops.png", "picture"),
+        ]
     return written
 
 
@@ -165,8 +236,14 @@ def run(args: argparse.Namespace) -> int:
     bar = progress(total=len(log), desc="slam")
     bar.update(1)
     with StopOnInterrupt() as stop:
-        res = SlamPipeline(log, cfg, relations=relations, reference=log.poses if args.reference else None,
-                           progress=bar.update, should_stop=stop).run()
+        res = SlamPipeline(
+            log,
+            cfg,
+            relations=relations,
+            reference=log.poses if args.reference else None,
+            progress=bar.update,
+            should_stop=stop,
+        ).run()
     bar.close()
     out = prepare_out(args.out, args)
     written = _write_outputs(out, res, cfg)
@@ -194,13 +271,25 @@ def _run_live(args: argparse.Namespace) -> int:
     timeout = 2.0 if args.timeout is None else args.timeout
     motor = args.motor or "dtr"
     beams = args.beams or (720 if args.express else 360)
-    driver = RPLidar(args.port, args.baudrate or DEFAULT_BAUDRATE, timeout,
-                     motor=None if motor == "none" else motor)
+    driver = RPLidar(
+        args.port,
+        args.baudrate or DEFAULT_BAUDRATE,
+        timeout,
+        motor=None if motor == "none" else motor,
+    )
     bar = progress(total=args.scans, desc="slam (live)")
     with driver, StopOnInterrupt() as stop:
         scans = driver.iter_scans(max_scans=args.scans, express=args.express, timeout=timeout)
-        live = LiveSlam(scans, cfg, beams=beams, initial_pose=args.initial_pose, max_scans=args.scans,
-                        should_stop=stop, progress=bar.update, driver_stats=lambda: driver.stats)
+        live = LiveSlam(
+            scans,
+            cfg,
+            beams=beams,
+            initial_pose=args.initial_pose,
+            max_scans=args.scans,
+            should_stop=stop,
+            progress=bar.update,
+            driver_stats=lambda: driver.stats,
+        )
         warm_s = live.warm_up()  # compile before the scans flow: the lag is the steady state's
         res = live.run()
     bar.close()

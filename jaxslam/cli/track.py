@@ -11,9 +11,13 @@ def register(subparsers) -> None:
         "track",
         help="multi-target tracking: GM-PHD / extended-target GM-PHD Monte Carlo (PNGs + summary)",
     )
-    p.add_argument("--scenario", choices=SCENARIOS, default="vo-ma",
-                   help="vo-ma: Vo & Ma's point targets (GM-PHD); extended: the same with extended "
-                   "targets (ET-GM-PHD vs GM-PHD); laser: people in 2D laser scans (ET-GM-PHD)")
+    p.add_argument(
+        "--scenario",
+        choices=SCENARIOS,
+        default="vo-ma",
+        help="vo-ma: Vo & Ma's point targets (GM-PHD); extended: the same with extended "
+        "targets (ET-GM-PHD vs GM-PHD); laser: people in 2D laser scans (ET-GM-PHD)",
+    )
     p.add_argument("--runs", type=int, default=10, help="Monte Carlo runs (one vmap)")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated measurements")
     p.add_argument("--out", required=True, help="output folder")
@@ -161,6 +165,11 @@ def run(args) -> int:
     overflow = sum(v["overflow"] for v in results.values())
     note = f"{first}: mean OSPA {summary['mean_ospa']:.3f} (c={c:g}) over {args.runs} runs"
     note += f", CAPACITY HIT: {overflow} components/partitions dropped" if overflow else ""
-    write_summary(out, summary, args, note=note,
-                  outputs=["estimates_run0.csv", "tracks.png", "ospa_cardinality.png"])
+    write_summary(
+        out,
+        summary,
+        args,
+        note=note,
+        outputs=["estimates_run0.csv", "tracks.png", "ospa_cardinality.png"],
+    )
     return 0

@@ -68,7 +68,9 @@ def motion_fn(config: EkfConfig):
     return MOTION_MODELS[config.motion][0]
 
 
-def predict(state: EkfState, u: Float[Array, " nu"], params: EkfParams, config: EkfConfig) -> EkfState:
+def predict(
+    state: EkfState, u: Float[Array, " nu"], params: EkfParams, config: EkfConfig
+) -> EkfState:
     """Move the robot with control ``u``; propagate the robot rows/columns of P (O(n))."""
     f = motion_fn(config)
     x, P = state.x, state.P
@@ -174,7 +176,9 @@ def _downdate(P, terms):
     return P - dP
 
 
-def _update_one(carry, meas, params: EkfParams, config: EkfConfig, slot, found, pending=None, lin=None):
+def _update_one(
+    carry, meas, params: EkfParams, config: EkfConfig, slot, found, pending=None, lin=None
+):
     """Gated update of one measurement with its landmark slot; returns carry and stats.
 
     With ``pending`` (a list of rank-1 terms not yet subtracted from the carried P, see
@@ -227,7 +231,9 @@ def _nn_distances(x, P, y, S, mask):
     v = y - h
     v = v.at[:, 1].set(wrap_angle(v[:, 1]))
     det = Z[:, 0, 0] * Z[:, 1, 1] - Z[:, 0, 1] * Z[:, 1, 0]
-    d2 = (Z[:, 1, 1] * v[:, 0] ** 2 - 2 * Z[:, 0, 1] * v[:, 0] * v[:, 1] + Z[:, 0, 0] * v[:, 1] ** 2) / det
+    d2 = (
+        Z[:, 1, 1] * v[:, 0] ** 2 - 2 * Z[:, 0, 1] * v[:, 0] * v[:, 1] + Z[:, 0, 0] * v[:, 1] ** 2
+    ) / det
     return jnp.where(mask, d2, jnp.inf)
 
 
@@ -356,14 +362,24 @@ def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, conf
 
     def body(carry, blk):
         if config.sparse_steps:  # skip blocks of padding rows
-            out = lax.cond(jnp.any(blk[3]), one_block, lambda x, P, acc, hits, *_: (x, P, acc, hits), *carry, *blk)
+            out = lax.cond(
+                jnp.any(blk[3]),
+                one_block,
+                lambda x, P, acc, hits, *_: (x, P, acc, hits),
+                *carry,
+                *blk,
+            )
         else:
             out = one_block(*carry, *blk)
         return out, None
 
     init = (state.x, state.P, jnp.zeros(4, dt), jnp.zeros_like(state.seen))
     (x, P, acc, hits), _ = lax.scan(body, init, xs, unroll=config.unroll)
-    return state._replace(x=x, P=P, seen=state.seen + hits), meas.mask & ~found, _stats_from_vector(acc)
+    return (
+        state._replace(x=x, P=P, seen=state.seen + hits),
+        meas.mask & ~found,
+        _stats_from_vector(acc),
+    )
 
 
 def _add_landmark(state: EkfState, y, mid, S, slot, do) -> EkfState:
@@ -389,14 +405,20 @@ def _add_landmark(state: EkfState, y, mid, S, slot, do) -> EkfState:
         mask=state.mask.at[slot].set(state.mask[slot] | do),
         ids=state.ids.at[slot].set(jnp.where(do, mid.astype(jnp.int32), state.ids[slot])),
         n=state.n + do.astype(jnp.int32),
-        first=state.first.at[slot].set(jnp.where(do, lm.astype(state.first.dtype), state.first[slot])),
+        first=state.first.at[slot].set(
+            jnp.where(do, lm.astype(state.first.dtype), state.first[slot])
+        ),
         seen=state.seen.at[slot].set(jnp.where(do, 1, state.seen[slot])),
         born=state.born.at[slot].set(jnp.where(do, state.step, state.born[slot])),
     )
 
 
 def initialize(
-    state: EkfState, meas: Measurements, new: Bool[Array, " K"], params: EkfParams, config: EkfConfig
+    state: EkfState,
+    meas: Measurements,
+    new: Bool[Array, " K"],
+    params: EkfParams,
+    config: EkfConfig,
 ) -> tuple[EkfState, Int[Array, ""], Int[Array, ""]]:
     """Add new landmarks by the inverse observation model (with its Jacobians).
 
@@ -432,7 +454,9 @@ def initialize(
         return (st, added + do.astype(jnp.int32), over + (cand & ~room).astype(jnp.int32)), None
 
     zero = jnp.zeros((), jnp.int32)
-    (state, added, over), _ = lax.scan(body, (state, zero, zero), (z, meas.ids, new), unroll=config.unroll)
+    (state, added, over), _ = lax.scan(
+        body, (state, zero, zero), (z, meas.ids, new), unroll=config.unroll
+    )
     if one:  # with a full map every candidate of the step is dropped, not only the first
         over = jnp.where(over > 0, jnp.sum(new.astype(jnp.int32)), 0)
     return state, added, over
@@ -452,7 +476,9 @@ def _initialize_indexed(state: EkfState, z, new, S, one: bool):
         sel = cand & (jnp.cumsum(cand.astype(jnp.int32)) == 1)
         return _initialize_indexed_one(state, z, sel, S)
     sel = cand
-    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(x[:3], z)  # (K,2) (K,2,3) (K,2,2)
+    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(
+        x[:3], z
+    )  # (K,2) (K,2,3) (K,2,2)
     Prr = P[:3, :3]
     rows = jnp.einsum("kij,jn->kin", Gr, P[:3, :])  # (K, 2, n): cov(new l_k, everything)
     cross = jnp.einsum("aij,jl,bml->abim", Gr, Prr, Gr)  # (K, K, 2, 2): cov(l_a, l_b)
@@ -462,7 +488,9 @@ def _initialize_indexed(state: EkfState, z, new, S, one: bool):
     lrows = jnp.where(sel[None, None, :, None], jnp.transpose(cross, (0, 2, 1, 3)), lrows)
     rows = jnp.concatenate([rows[:, :, :3], lrows.reshape(K, 2, 2 * K)], axis=-1)
     old_rows = P[3:, :].reshape(K, 2, n)
-    P1 = jnp.concatenate([P[:3, :], jnp.where(sel[:, None, None], rows, old_rows).reshape(2 * K, n)], axis=0)
+    P1 = jnp.concatenate(
+        [P[:3, :], jnp.where(sel[:, None, None], rows, old_rows).reshape(2 * K, n)], axis=0
+    )
     colsel = jnp.concatenate([jnp.zeros(3, bool), jnp.repeat(sel, 2)])
     P2 = jnp.where(colsel[None, :], P1.T, P1)
     x2 = x.at[3:].set(jnp.where(jnp.repeat(sel, 2), lm.reshape(-1), x[3:]))
@@ -490,7 +518,9 @@ def _initialize_indexed_one(state: EkfState, z, sel, S):
     """
     x, P = state.x, state.P
     n = x.shape[0]
-    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(x[:3], z)  # (K,2) (K,2,3) (K,2,2)
+    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(
+        x[:3], z
+    )  # (K,2) (K,2,3) (K,2,2)
     w = sel.astype(x.dtype)
     lm_s = jnp.sum(w[:, None] * lm, axis=0)
     Gr_s = jnp.sum(w[:, None, None] * Gr, axis=0)
@@ -575,7 +605,11 @@ def remove_tentative(state: EkfState, config: EkfConfig) -> tuple[EkfState, Int[
     initialisation (fewer than ``config.min_sightings`` sightings): their slots become free, their
     rows and columns of P and entries of x zero. Returns the state and the count removed. The
     O(n^2) pass over P runs only at steps that remove something (``lax.cond``)."""
-    drop = state.mask & (state.seen < config.min_sightings) & (state.step - state.born >= config.tentative_steps)
+    drop = (
+        state.mask
+        & (state.seen < config.min_sightings)
+        & (state.step - state.born >= config.tentative_steps)
+    )
 
     def remove(st):
         sel = jnp.concatenate([jnp.zeros(3, bool), jnp.repeat(drop, 2)])

@@ -53,7 +53,11 @@ def unicycle_motion(pose: Float[Array, "3"], u: Float[Array, "3"], noise: Float[
     dt = u[2]
     mid = pose[2] + 0.5 * w * dt
     return jnp.stack(
-        [pose[0] + v * dt * jnp.cos(mid), pose[1] + v * dt * jnp.sin(mid), wrap_angle(pose[2] + w * dt)]
+        [
+            pose[0] + v * dt * jnp.cos(mid),
+            pose[1] + v * dt * jnp.sin(mid),
+            wrap_angle(pose[2] + w * dt),
+        ]
     )
 
 

@@ -77,9 +77,13 @@ class EkfConfig:
 
     def __post_init__(self):
         if not isinstance(self.capacity, (int, np.integer)) or self.capacity < 1:
-            raise ConfigError(f"EkfConfig.capacity must be a positive integer, got {self.capacity!r}")
+            raise ConfigError(
+                f"EkfConfig.capacity must be a positive integer, got {self.capacity!r}"
+            )
         if self.motion not in MOTION_MODELS:
-            raise ConfigError(f"EkfConfig.motion must be one of {sorted(MOTION_MODELS)}, got {self.motion!r}")
+            raise ConfigError(
+                f"EkfConfig.motion must be one of {sorted(MOTION_MODELS)}, got {self.motion!r}"
+            )
         if self.association not in ("indexed", "known", "nn"):
             raise ConfigError(
                 f"EkfConfig.association must be 'indexed', 'known' or 'nn', got {self.association!r}"
@@ -97,13 +101,19 @@ class EkfConfig:
         if not isinstance(self.block, (int, np.integer)) or self.block < 1:
             raise ConfigError(f"EkfConfig.block must be a positive integer, got {self.block!r}")
         if self.linearization not in ("standard", "fej"):
-            raise ConfigError(f"EkfConfig.linearization must be 'standard' or 'fej', got {self.linearization!r}")
+            raise ConfigError(
+                f"EkfConfig.linearization must be 'standard' or 'fej', got {self.linearization!r}"
+            )
         if self.tentative_steps < 0 or self.min_sightings < 1:
             raise ConfigError("EkfConfig: tentative_steps must be >= 0 and min_sightings >= 1")
         if self.tentative_steps > 0 and self.association == "indexed":
-            raise ConfigError("EkfConfig.tentative_steps needs association 'known' or 'nn' (indexed rows own their slots)")
+            raise ConfigError(
+                "EkfConfig.tentative_steps needs association 'known' or 'nn' (indexed rows own their slots)"
+            )
         if self.block > 1 and self.association == "nn":
-            raise ConfigError("EkfConfig.block > 1 needs association 'indexed' or 'known' ('nn' updates one at a time)")
+            raise ConfigError(
+                "EkfConfig.block > 1 needs association 'indexed' or 'known' ('nn' updates one at a time)"
+            )
 
     @property
     def state_dim(self) -> int:
@@ -136,9 +146,13 @@ class EkfParams(NamedTuple):
         s = np.asarray(s, dtype=np.float64)
         for name, v, n in (("q", q, None), ("s", s, 2)):
             if v.ndim != 1 or (n is not None and v.shape[0] != n):
-                raise ConfigError(f"EkfParams.from_std: {name} must be a 1-D vector, got shape {v.shape}")
+                raise ConfigError(
+                    f"EkfParams.from_std: {name} must be a 1-D vector, got shape {v.shape}"
+                )
             if not np.all(np.isfinite(v)) or np.any(v <= 0):
-                raise ConfigError(f"EkfParams.from_std: {name} must be finite and positive, got {v.tolist()}")
+                raise ConfigError(
+                    f"EkfParams.from_std: {name} must be finite and positive, got {v.tolist()}"
+                )
         dtype = dtype or jnp.result_type(float)
         return cls(Q=jnp.diag(jnp.asarray(q**2, dtype)), S=jnp.diag(jnp.asarray(s**2, dtype)))
 
@@ -234,7 +248,9 @@ def init_state(pose0, capacity: int, pose_cov=None, dtype=None) -> EkfState:
     )
 
 
-def landmark_estimates(state: EkfState) -> tuple[Float[Array, "C 2"], Float[Array, "C 2 2"], Bool[Array, " C"]]:
+def landmark_estimates(
+    state: EkfState,
+) -> tuple[Float[Array, "C 2"], Float[Array, "C 2 2"], Bool[Array, " C"]]:
     """Landmark means (C, 2), their 2x2 marginal covariances and the slot mask."""
     C = state.mask.shape[-1]
     lm = state.x[..., 3:].reshape(state.x.shape[:-1] + (C, 2))

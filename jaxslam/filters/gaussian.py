@@ -7,7 +7,14 @@ import jax.scipy.linalg as jsl
 
 from jaxslam._types import Array, Bool, Float
 
-__all__ = ["symmetrize", "kalman_gain", "joseph_update", "mahalanobis2", "gaussian_logpdf", "chi2_gate"]
+__all__ = [
+    "symmetrize",
+    "kalman_gain",
+    "joseph_update",
+    "mahalanobis2",
+    "gaussian_logpdf",
+    "chi2_gate",
+]
 
 
 def symmetrize(P: Float[Array, "... n n"]) -> Float[Array, "... n n"]:

@@ -76,5 +76,7 @@ def read_table(
             raise DataFormatError(path, i, f"expected {ncols} columns, found {len(toks)}")
         rows.append(parse_floats(toks, path, i))
     if len(rows) < min_rows:
-        raise DataFormatError(path, None, f"expected at least {min_rows} data rows, found {len(rows)}")
+        raise DataFormatError(
+            path, None, f"expected at least {min_rows} data rows, found {len(rows)}"
+        )
     return np.asarray(rows, dtype=np.float64).reshape(-1, ncols)

@@ -98,7 +98,9 @@ def read_carmen(path: str | Path, max_scans: int | None = None) -> CarmenLog:
             raise DataFormatError(path, i, f"beam count must be > 1, got {n}")
         if len(toks) < 2 + n + 7:
             raise DataFormatError(
-                path, i, f"FLASER with {n} beams needs {2 + n + 7} fields at least, found {len(toks)}"
+                path,
+                i,
+                f"FLASER with {n} beams needs {2 + n + 7} fields at least, found {len(toks)}",
             )
         if n_ref is None:
             n_ref = n

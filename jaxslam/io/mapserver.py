@@ -60,7 +60,7 @@ def write_map(
         yml,
         f"image: {pgm.name}\nmode: trinary\nresolution: {float(resolution):.6g}\n"
         f"origin: [{ox:.6f}, {oy:.6f}, {oyaw:.6f}]\nnegate: 0\n"
-        f"occupied_thresh: {occupied_thresh}\nfree_thresh: {free_thresh}\n"
+        f"occupied_thresh: {occupied_thresh}\nfree_thresh: {free_thresh}\n",
     )
     return pgm, yml
 

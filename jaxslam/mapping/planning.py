@@ -146,12 +146,16 @@ def planning_grid(
     else:
         data = np.asarray(grid)
     if data.ndim != 2 or data.size == 0:
-        raise ConfigError(f"occupancy grid must be a non-empty (H, W) array, got shape {data.shape}")
+        raise ConfigError(
+            f"occupancy grid must be a non-empty (H, W) array, got shape {data.shape}"
+        )
     if resolution is None or not float(resolution) > 0:
         raise ConfigError(f"resolution must be > 0 metres, got {resolution}")
     origin = (0.0, 0.0) if origin is None else tuple(float(v) for v in origin)
     if len(origin) not in (2, 3) or (len(origin) == 3 and abs(origin[2]) > 1e-9):
-        raise ConfigError(f"origin must be (x, y) or (x, y, 0) (rotated maps unsupported), got {origin}")
+        raise ConfigError(
+            f"origin must be (x, y) or (x, y, 0) (rotated maps unsupported), got {origin}"
+        )
     if not radius >= 0:
         raise ConfigError(f"radius must be >= 0 metres, got {radius}")
     resolution = float(resolution)
@@ -195,30 +199,42 @@ def _check_cell(grid: PlanningGrid, cell, which: str) -> tuple[int, int]:
     r, c = (int(v) for v in cell)
     h, w = grid.shape
     if not (0 <= r < h and 0 <= c < w):
-        raise PlanningError(f"{which}_outside", f"{which} cell (row {r}, col {c}) is outside the {h}x{w} map")
+        raise PlanningError(
+            f"{which}_outside", f"{which} cell (row {r}, col {c}) is outside the {h}x{w} map"
+        )
     if not grid.traversable[r, c]:
         why = (
-            "occupied" if grid.occupied[r, c]
-            else f"within the {grid.radius:g} m inflation of an obstacle" if grid.inflated[r, c]
+            "occupied"
+            if grid.occupied[r, c]
+            else f"within the {grid.radius:g} m inflation of an obstacle"
+            if grid.inflated[r, c]
             else "unknown (allow_unknown=False)"
         )
         x, y = cell_to_world(grid, (r, c))
-        raise PlanningError(f"{which}_blocked", f"{which} ({x:.3f}, {y:.3f}) m, cell ({r}, {c}), is {why}")
+        raise PlanningError(
+            f"{which}_blocked", f"{which} ({x:.3f}, {y:.3f}) m, cell ({r}, {c}), is {why}"
+        )
     return r, c
 
 
 def _endpoint(grid: PlanningGrid, point, which: str, in_cells: bool) -> tuple[int, int]:
     point = np.asarray(point)
     if point.shape != (2,) or not np.all(np.isfinite(point)):
-        raise PlanningError(f"{which}_outside", f"{which} must be two finite numbers, got {point!r}")
+        raise PlanningError(
+            f"{which}_outside", f"{which} must be two finite numbers, got {point!r}"
+        )
     cell = point if in_cells else world_to_cell(grid, point)
     return _check_cell(grid, cell, which)
 
 
 def _moves(diagonal: float):
     """(d_row, d_col, cost in cells) of the 8 moves."""
-    return [(dr, dc, diagonal if dr and dc else 1.0)
-            for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+    return [
+        (dr, dc, diagonal if dr and dc else 1.0)
+        for dr in (-1, 0, 1)
+        for dc in (-1, 0, 1)
+        if dr or dc
+    ]
 
 
 def _search(grid: PlanningGrid, start, goal, heuristic: bool, diagonal: float) -> PathResult:
@@ -266,8 +282,9 @@ def _search(grid: PlanningGrid, start, goal, heuristic: bool, diagonal: float) -
                 heapq.heappush(heap, (nd + hfun(v), nd, v))
     if g not in closed:
         raise PlanningError(
-            "unreachable", f"goal cell {tuple(goal)} cannot be reached from start cell {tuple(start)} "
-            f"({expanded} cells expanded)"
+            "unreachable",
+            f"goal cell {tuple(goal)} cannot be reached from start cell {tuple(start)} "
+            f"({expanded} cells expanded)",
         )
     path = [g]
     while parent[path[-1]] >= 0:
@@ -278,7 +295,12 @@ def _search(grid: PlanningGrid, start, goal, heuristic: bool, diagonal: float) -
 
 
 def shortest_path(
-    grid: PlanningGrid, start, goal, *, method: str = "astar", in_cells: bool = False,
+    grid: PlanningGrid,
+    start,
+    goal,
+    *,
+    method: str = "astar",
+    in_cells: bool = False,
     diagonal: float = SQRT2,
 ) -> PathResult:
     """Shortest 8-connected path from ``start`` to ``goal`` (host side).
@@ -402,6 +424,7 @@ def plan_route(grid: PlanningGrid, start, waypoints) -> RoutePlan:
     length = float(np.sum(np.linalg.norm(np.diff(poly, axis=0), axis=1)))
     return RoutePlan(pts, np.asarray(index, np.int64), length, planned)
 
+
 # ---------------------------------------------------------------- wavefront (jittable)
 
 
@@ -520,7 +543,9 @@ def _distance_field(
         return new.T, 1 - j, sweeps + 2, quiet
 
     # converged once a row pass and a column pass in a row change nothing (all 4 directions)
-    d, j, sweeps, quiet = lax.while_loop(cond, body, (d0, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0)))
+    d, j, sweeps, quiet = lax.while_loop(
+        cond, body, (d0, jnp.asarray(0), jnp.asarray(0), jnp.asarray(0))
+    )
     d = jnp.where(j == 1, d.T, d)  # an odd number of passes leaves the field transposed
     return DistanceField(d[:h, :w], sweeps, quiet >= 2)
 
@@ -580,8 +605,14 @@ def descend(grid: PlanningGrid, distance, start, *, diagonal: float = SQRT2) -> 
 
 
 def plan_many(
-    grid: PlanningGrid, starts, goals, *, in_cells: bool = False, diagonal: float = SQRT2,
-    config: WavefrontConfig = WavefrontConfig(), dtype=np.float64,
+    grid: PlanningGrid,
+    starts,
+    goals,
+    *,
+    in_cells: bool = False,
+    diagonal: float = SQRT2,
+    config: WavefrontConfig = WavefrontConfig(),
+    dtype=np.float64,
 ) -> np.ndarray:
     """Path lengths (metres) of many start-goal queries, one wavefront per distinct goal.
 
@@ -601,7 +632,9 @@ def plan_many(
     """
     starts, goals = np.asarray(starts), np.asarray(goals)
     if starts.ndim != 2 or starts.shape[1] != 2 or goals.shape != starts.shape:
-        raise ConfigError(f"starts and goals must both be (N, 2), got {starts.shape} and {goals.shape}")
+        raise ConfigError(
+            f"starts and goals must both be (N, 2), got {starts.shape} and {goals.shape}"
+        )
     s_cells = np.asarray([_endpoint(grid, p, "start", in_cells) for p in starts]).reshape(-1, 2)
     g_cells = np.asarray([_endpoint(grid, p, "goal", in_cells) for p in goals]).reshape(-1, 2)
     unique, which = np.unique(g_cells, axis=0, return_inverse=True)
@@ -609,14 +642,22 @@ def plan_many(
     # pad the goal batch to a power of two (repeating a goal) so few batch sizes get compiled
     batch = 1 << max(0, int(len(unique) - 1).bit_length())
     padded = np.concatenate([unique, np.repeat(unique[:1], batch - len(unique), axis=0)])
-    fields = distance_fields(jnp.asarray(grid.traversable), jnp.asarray(padded),
-                             jnp.asarray(grid.resolution, dtype), diagonal, config)
+    fields = distance_fields(
+        jnp.asarray(grid.traversable),
+        jnp.asarray(padded),
+        jnp.asarray(grid.resolution, dtype),
+        diagonal,
+        config,
+    )
     if not bool(np.all(fields.converged)):
         raise ConvergenceError(f"wavefront did not converge in {config.max_iterations} iterations")
     lengths = np.asarray(fields.distance)[which, s_cells[:, 0], s_cells[:, 1]]
     bad = np.flatnonzero(~np.isfinite(lengths))
     if bad.size:
         i = int(bad[0])
-        raise PlanningError("unreachable", f"query {i}: goal cell {tuple(g_cells[i])} cannot be reached "
-                            f"from start cell {tuple(s_cells[i])}")
+        raise PlanningError(
+            "unreachable",
+            f"query {i}: goal cell {tuple(g_cells[i])} cannot be reached "
+            f"from start cell {tuple(s_cells[i])}",
+        )
     return lengths

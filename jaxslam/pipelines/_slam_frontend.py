@@ -65,7 +65,9 @@ def _wrap(t):
 
 def _place(pose, pts):
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
-    return jnp.stack([c * pts[:, 0] - s * pts[:, 1] + pose[0], s * pts[:, 0] + c * pts[:, 1] + pose[1]], -1)
+    return jnp.stack(
+        [c * pts[:, 0] - s * pts[:, 1] + pose[0], s * pts[:, 0] + c * pts[:, 1] + pose[1]], -1
+    )
 
 
 class FrontEndState(NamedTuple):
@@ -105,18 +107,26 @@ def init(config: FrontEndConfig, params: CorrelativeParams, first: FrontEndInput
     pts = jnp.zeros((K * N, 2), dtype).at[:N].set(first.points)
     msk = jnp.zeros((K * N,), bool).at[:N].set(first.mask)
     grid = likelihood_grid(pts, msk, zero[:2], params, config.matcher)
-    return FrontEndState(zero, zero, first.odometry, zero, pts, msk, jnp.asarray(1, jnp.int32), grid)
+    return FrontEndState(
+        zero, zero, first.odometry, zero, pts, msk, jnp.asarray(1, jnp.int32), grid
+    )
 
 
-def step(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig):
+def step(
+    state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig
+):
     """Match one scan against the local map; add it as a keyframe when it moved enough."""
     N = config.beams
-    motion = _between(state.last_odometry, inputs.odometry) if config.use_odometry else state.velocity
+    motion = (
+        _between(state.last_odometry, inputs.odometry) if config.use_odometry else state.velocity
+    )
     prior = _compose(state.pose, motion)
     m = correlative_match(state.grid, inputs.points, inputs.mask, prior, params, config.matcher)
     pose = m.pose
     since = _between(state.key_pose, pose)
-    key = (jnp.hypot(since[0], since[1]) > config.key_distance) | (jnp.abs(since[2]) > config.key_angle)
+    key = (jnp.hypot(since[0], since[1]) > config.key_distance) | (
+        jnp.abs(since[2]) > config.key_angle
+    )
 
     def add(s):
         start = s.slot * N
@@ -130,11 +140,15 @@ def step(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams
         return s.map_points, s.map_mask, s.slot, s.grid, s.key_pose
 
     pts, msk, slot, grid, key_pose = jax.lax.cond(key, add, keep, state)
-    new = FrontEndState(pose, _between(state.pose, pose), inputs.odometry, key_pose, pts, msk, slot, grid)
+    new = FrontEndState(
+        pose, _between(state.pose, pose), inputs.odometry, key_pose, pts, msk, slot, grid
+    )
     return new, FrontEndInfo(pose, m.score, key)
 
 
-def run(state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig):
+def run(
+    state: FrontEndState, inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig
+):
     """``lax.scan`` of :func:`step` over stacked inputs (a chunk of scans)."""
     return jax.lax.scan(lambda s, x: step(s, x, params, config), state, inputs)
 

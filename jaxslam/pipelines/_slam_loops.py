@@ -57,7 +57,9 @@ class LoopConfig:
     min_score: float = 0.55
 
 
-def loop_candidates(estimates: np.ndarray, queries: np.ndarray, config: LoopConfig) -> list[tuple[int, int]]:
+def loop_candidates(
+    estimates: np.ndarray, queries: np.ndarray, config: LoopConfig
+) -> list[tuple[int, int]]:
     """Host side: (query, candidate) keyframe pairs, candidate older and within ``radius``."""
     out = []
     for q in queries:
@@ -109,7 +111,9 @@ def match_candidates(
     """
     if not pairs:
         return [], 0
-    zero = jnp.zeros((), params.sigma.dtype)  # the loop search must not be pulled to the drifted estimate
+    zero = jnp.zeros(
+        (), params.sigma.dtype
+    )  # the loop search must not be pulled to the drifted estimate
     params = params._replace(prior_translation=zero, prior_rotation=zero)
     K, N = key_points.shape[:2]
     h = config.submap_half
@@ -129,17 +133,27 @@ def match_candidates(
         q = np.array([p[0] for p in chunk])
         c = np.array([p[1] for p in chunk])
         res = _match_batch(
-            jnp.asarray(sp), jnp.asarray(sm), jnp.asarray(estimates[c, :2]), jnp.asarray(key_points[q]),
-            jnp.asarray(key_mask[q]), jnp.asarray(estimates[q]), params, config,
+            jnp.asarray(sp),
+            jnp.asarray(sm),
+            jnp.asarray(estimates[c, :2]),
+            jnp.asarray(key_points[q]),
+            jnp.asarray(key_mask[q]),
+            jnp.asarray(estimates[q]),
+            params,
+            config,
         )
         poses, scores = np.asarray(res.pose), np.asarray(res.score)
         for b in range(n):
             if scores[b] >= config.min_score:
-                accepted.append((int(q[b]), int(c[b]), _rel(estimates[c[b]], poses[b]), float(scores[b])))
+                accepted.append(
+                    (int(q[b]), int(c[b]), _rel(estimates[c[b]], poses[b]), float(scores[b]))
+                )
     return accepted, len(pairs)
 
 
 def _rel(a, b):
     c, s = np.cos(a[2]), np.sin(a[2])
     dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(b[2] - a[2]), np.cos(b[2] - a[2]))])
+    return np.array(
+        [c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(b[2] - a[2]), np.cos(b[2] - a[2]))]
+    )

@@ -81,7 +81,12 @@ def run_chunked(
             m = np.concatenate([m, np.zeros((pad,) + m.shape[1:], bool)])
             if tr is not None:
                 tr = np.concatenate([tr, np.repeat(tr[-1:], pad, axis=0)])
-        args = (state, jnp.asarray(c), Measurements(jnp.asarray(z), jnp.asarray(ids), jnp.asarray(m)), params)
+        args = (
+            state,
+            jnp.asarray(c),
+            Measurements(jnp.asarray(z), jnp.asarray(ids), jnp.asarray(m)),
+            params,
+        )
         tr = None if tr is None else jnp.asarray(tr)
         if len(c) not in compiled:
             compiled[len(c)] = run.lower(*args, config=config, truth=tr).compile()
@@ -203,14 +208,24 @@ def run_utias(
     params = EkfParams.from_std(q, s)
     st0 = init_state(jnp.asarray(seq.initial_pose), L)
     st, info = run_chunked(
-        st0, seq.controls, Measurements(seq.z, seq.ids.astype(np.int32), seq.mask), params, config, seq.truth,
-        chunk=chunk, callback=callback,
+        st0,
+        seq.controls,
+        Measurements(seq.z, seq.ids.astype(np.int32), seq.mask),
+        params,
+        config,
+        seq.truth,
+        chunk=chunk,
+        callback=callback,
     )
     odo = dead_reckoning(seq.controls, seq.initial_pose)
     mask = np.asarray(st.mask)
     ids = np.asarray(st.ids)[mask]
     lm = np.asarray(st.x[3:]).reshape(L, 2)[mask]
-    lm_rmse = float(np.sqrt(np.mean(np.sum((lm - data.landmarks[ids]) ** 2, -1)))) if mask.any() else float("nan")
+    lm_rmse = (
+        float(np.sqrt(np.mean(np.sum((lm - data.landmarks[ids]) ** 2, -1))))
+        if mask.any()
+        else float("nan")
+    )
     lm_rmse_assigned = _assigned_rmse(lm, data.landmarks) if mask.any() else float("nan")
     R, t = align_2d(np.asarray(info.pose)[:, :2], seq.truth[:, :2])
     lm_rmse_aligned = _assigned_rmse(lm @ R.T + t, data.landmarks) if mask.any() else float("nan")
@@ -300,15 +315,30 @@ def run_victoria(
     car = seq.car
     geom = AckermannGeometry(L=car.L, H=car.H, a=car.laser_forward, b=car.laser_left)
     config = EkfConfig(
-        capacity=capacity, motion="ackermann", association="nn", init="all", gate=gate,
-        new_landmark_threshold=new_landmark_threshold, sparse_steps=True, geometry=geom,
-        linearization=linearization, tentative_steps=tentative_steps, min_sightings=min_sightings,
+        capacity=capacity,
+        motion="ackermann",
+        association="nn",
+        init="all",
+        gate=gate,
+        new_landmark_threshold=new_landmark_threshold,
+        sparse_steps=True,
+        geometry=geom,
+        linearization=linearization,
+        tentative_steps=tentative_steps,
+        min_sightings=min_sightings,
     )
     params = EkfParams.from_std(q, s)
     st0 = init_state(jnp.zeros(3), capacity)
     ids = np.full(seq.mask.shape, -1, np.int32)
-    st, info = run_chunked(st0, seq.controls, Measurements(seq.z, ids, seq.mask), params, config,
-                           chunk=chunk, callback=callback)
+    st, info = run_chunked(
+        st0,
+        seq.controls,
+        Measurements(seq.z, ids, seq.mask),
+        params,
+        config,
+        chunk=chunk,
+        callback=callback,
+    )
     odo = np.asarray(_car_dead_reckoning(jnp.asarray(seq.controls), geom))
     gps = np.asarray(seq.gps)
     est = np.asarray(info.pose)

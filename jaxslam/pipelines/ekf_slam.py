@@ -87,7 +87,9 @@ def run_simulated(
     config = config or default_config(scenario)
     sim = simulate(key, scenario, dtype)
     st0 = init_state(jnp.asarray(scenario.start, dtype), config.capacity)
-    st, info = run(st0, sim.controls, Measurements(sim.z, sim.ids, sim.mask), params, config, sim.truth)
+    st, info = run(
+        st0, sim.controls, Measurements(sim.z, sim.ids, sim.mask), params, config, sim.truth
+    )
     return st, info, sim
 
 
@@ -164,7 +166,9 @@ def monte_carlo(
     if streams is not None and (not isinstance(streams, (int, np.integer)) or streams < 1):
         raise ConfigError(f"monte_carlo: streams must be a positive integer, got {streams!r}")
     if mesh is not None and streams not in (None, 1):
-        raise ConfigError("monte_carlo: streams applies to the unsharded call; with a mesh each device runs one")
+        raise ConfigError(
+            "monte_carlo: streams applies to the unsharded call; with a mesh each device runs one"
+        )
     config = config or default_config(scenario)
     keys = jax.random.split(key, n_runs)
     if mesh is None:
@@ -174,13 +178,17 @@ def monte_carlo(
         if callback is not None and not traced:
             return _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, callback)
         if traced or streams == 1:
-            return _mc_local(keys, params, scenario, config, min(batch_size, n_runs), dtype)
+            b = min(batch_size, n_runs)
+            (padded,) = _equal_parts(keys, 1, multiple=b)
+            return _joined([_mc_local(padded, params, scenario, config, b, dtype)], n_runs)
         return _mc_streams(keys, params, scenario, config, batch_size, dtype, streams)
     if axis not in mesh.axis_names:
         raise ConfigError(f"monte_carlo: mesh has no axis {axis!r} (axes {mesh.axis_names})")
     n_dev = mesh.shape[axis]
     if n_runs % n_dev:
-        raise ConfigError(f"monte_carlo: n_runs={n_runs} is not a multiple of the {n_dev} devices on {axis!r}")
+        raise ConfigError(
+            f"monte_carlo: n_runs={n_runs} is not a multiple of the {n_dev} devices on {axis!r}"
+        )
     local = n_runs // n_dev
     keys = jax.device_put(keys, NamedSharding(mesh, PartitionSpec(axis)))
     return _sharded_mc(mesh, axis, scenario, config, min(batch_size, local), dtype)(keys, params)
@@ -196,7 +204,9 @@ def _sharded_mc(mesh: Mesh, axis: str, scenario, config, batch_size: int, dtype)
         return _mc_local(k, p, scenario, config, batch_size, dtype)
 
     return jax.jit(
-        jax.shard_map(per_device, mesh=mesh, in_specs=(spec, PartitionSpec()), out_specs=spec, check_vma=False)
+        jax.shard_map(
+            per_device, mesh=mesh, in_specs=(spec, PartitionSpec()), out_specs=spec, check_vma=False
+        )
     )
 
 
@@ -220,22 +230,25 @@ def _mc_streams(keys, params, scenario, config, batch_size, dtype, streams) -> M
     """
     n = keys.shape[0]
     streams = min(streams, n)
-    parts = _equal_parts(keys, streams)
-    part = parts[0].shape[0]
+    batch = min(batch_size, -(-n // streams))
+    parts = _equal_parts(keys, streams, multiple=batch)
 
     def work(k):
-        return jax.block_until_ready(_mc_local(k, params, scenario, config, min(batch_size, part), dtype))
+        return jax.block_until_ready(_mc_local(k, params, scenario, config, batch, dtype))
 
     with ThreadPoolExecutor(max_workers=streams) as ex:
         outs = list(ex.map(work, parts))
     return _joined(outs, n)
 
 
-def _equal_parts(keys, n_parts: int) -> list:
-    """``keys`` split into ``n_parts`` parts of equal length, the last padded with copies of the
-    last key (so that one compiled program runs every part; :func:`_joined` drops the padding)."""
+def _equal_parts(keys, n_parts: int, multiple: int = 1) -> list:
+    """``keys`` split into ``n_parts`` parts of equal length (a multiple of ``multiple``), the last
+    padded with copies of the last key (so that one compiled program runs every part, and
+    ``lax.map`` in chunks of ``multiple`` has no remainder to compile a second body for;
+    :func:`_joined` drops the padding)."""
     n = keys.shape[0]
     size = -(-n // n_parts)
+    size = -(-size // multiple) * multiple
     pad = size * n_parts - n
     if pad:
         keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
@@ -255,7 +268,9 @@ def monte_carlo_groups(n_runs: int, batch_size: int = 32) -> tuple[int, int]:
     return n_groups, -(-n_runs // n_groups)
 
 
-def _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, callback) -> MonteCarloResult:
+def _mc_grouped(
+    keys, params, scenario, config, batch_size, dtype, streams, callback
+) -> MonteCarloResult:
     n = keys.shape[0]
     n_groups, g = monte_carlo_groups(n, batch_size)
     groups = _equal_parts(keys, n_groups)
@@ -284,7 +299,9 @@ def nees_band(n_runs: int, dof: int = 3, p: float = 0.95) -> tuple[float, float]
     return float(chi2.ppf(a, n) / n_runs), float(chi2.ppf(1 - a, n) / n_runs)
 
 
-def nees_in_band_fraction(nees: np.ndarray, dof: int = 3, p: float = 0.95) -> tuple[float, np.ndarray, tuple]:
+def nees_in_band_fraction(
+    nees: np.ndarray, dof: int = 3, p: float = 0.95
+) -> tuple[float, np.ndarray, tuple]:
     """Fraction of steps whose run-averaged NEES lies inside the ``p`` chi-square band.
 
     Steps where any run's NEES is undefined (singular pose covariance: the first step) are skipped.
@@ -368,7 +385,9 @@ def tune_noise(
         return innovation_nll(th[:nq], th[nq:], sims, scenario, config)
 
     opt = optax.lbfgs() if method == "lbfgs" else optax.adam(learning_rate)
-    value_and_grad = optax.value_and_grad_from_state(loss) if method == "lbfgs" else jax.value_and_grad(loss)
+    value_and_grad = (
+        optax.value_and_grad_from_state(loss) if method == "lbfgs" else jax.value_and_grad(loss)
+    )
 
     @jax.jit
     def update(th, os_):

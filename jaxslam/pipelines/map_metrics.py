@@ -26,7 +26,9 @@ def seen_world_cells(world, poses, beams: int = 360, max_range: float = 12.0, mi
     (3 x logit(0.55) = 0.60; two give 0.40). Returns an (H, W) bool mask on the world's grid."""
     w = grid_world(world)
     b = jnp.asarray(np.arange(beams) * (2 * np.pi / beams), jnp.float32)
-    ranges = np.asarray(jax.vmap(lambda p: raycast(w, p, b))(jnp.asarray(poses, jnp.float32)), np.float64)
+    ranges = np.asarray(
+        jax.vmap(lambda p: raycast(w, p, b))(jnp.asarray(poses, jnp.float32)), np.float64
+    )
     a = poses[:, 2:3] + np.asarray(b, np.float64)[None]
     ok = np.isfinite(ranges) & (ranges <= max_range)
     # a hair past the hit point, so that it lands inside the occupied cell it stopped at
@@ -79,4 +81,6 @@ def map_iou(m: OccupancyMap, world: OccupancyMap, poses, **seen) -> float:
     true ``poses`` ((K, 3), the poses of the scans the map integrates); ``seen`` goes to
     :func:`seen_world_cells`."""
     occ, outside = map_on_world_grid(m, world)
-    return occupied_iou(occ, seen_world_cells(world, np.asarray(poses, np.float64), **seen), outside)
+    return occupied_iou(
+        occ, seen_world_cells(world, np.asarray(poses, np.float64), **seen), outside
+    )

@@ -121,7 +121,9 @@ class RobotDemoResult(NamedTuple):
         return dict(self.metrics)
 
 
-def tour_waypoints(world: OccupancyMap, start, k: int, clearance: float, budget_m: float, seed: int):
+def tour_waypoints(
+    world: OccupancyMap, start, k: int, clearance: float, budget_m: float, seed: int
+):
     """Up to ``k`` waypoints spread over the free space (farthest-point sampling from ``start`` over
     cells at least ``clearance + 0.35`` m from walls, ordered nearest-first from the start), the
     tour planned with :func:`~jaxslam.mapping.planning.plan_route` and cut from the end until it
@@ -190,8 +192,9 @@ def _tracking_background(res, threshold: float = 0.1) -> OccupancyMap:
     return OccupancyMap(data, float(res.grid.resolution), (float(o[0]), float(o[1]), 0.0))
 
 
-def _visible(world: OccupancyMap, poses: np.ndarray, people: np.ndarray, radius: np.ndarray,
-             max_range: float) -> np.ndarray:
+def _visible(
+    world: OccupancyMap, poses: np.ndarray, people: np.ndarray, radius: np.ndarray, max_range: float
+) -> np.ndarray:
     """(T, P) walker within ``max_range`` and not behind a wall of the true world, seen from the
     true sensor positions (one noise-free ray per walker towards its centre)."""
     from jaxslam.sim.laser import grid_world, raycast
@@ -238,15 +241,22 @@ def run_robot_demo(config: RobotDemoConfig = RobotDemoConfig(), progress=None) -
     t0 = time.perf_counter()
     times = {}
     stage("world")
-    world = generate_world(cfg.seed, width=cfg.width, height=cfg.height, min_room=cfg.min_room,
-                           pillars=cfg.pillars)
+    world = generate_world(
+        cfg.seed, width=cfg.width, height=cfg.height, min_room=cfg.min_room, pillars=cfg.pillars
+    )
     start = choose_free_pose(world, cfg.seed, clearance=0.6)
     lidar, robot = rplidar_a1_config(), RobotConfig()
     # the robot turns in place at corners: keep the tour to ~85 % of the straight-line driving time
     budget = 0.85 * cfg.scans * lidar.period * robot.max_speed * 0.8
     wps, tour = tour_waypoints(world, start, cfg.waypoints, cfg.clearance, budget, cfg.seed)
-    walkers = generate_people(world, cfg.people, cfg.seed, waypoint_walkers=cfg.people,
-                              n_waypoints=4, avoid=np.concatenate([start[None, :2], wps]))
+    walkers = generate_people(
+        world,
+        cfg.people,
+        cfg.seed,
+        waypoint_walkers=cfg.people,
+        n_waypoints=4,
+        avoid=np.concatenate([start[None, :2], wps]),
+    )
     times["world_s"] = time.perf_counter() - t0
 
     stage("simulate")
@@ -299,15 +309,20 @@ def run_robot_demo(config: RobotDemoConfig = RobotDemoConfig(), progress=None) -
     t = time.perf_counter()
     P = tracks.shape[1]
     radius = np.asarray(crowd.radius, np.float64)
-    visible = _visible(world, true_poses, tracks, radius, lidar.max_range) if P else np.zeros((cfg.scans, 0), bool)
+    visible = (
+        _visible(world, true_poses, tracks, radius, lidar.max_range)
+        if P
+        else np.zeros((cfg.scans, 0), bool)
+    )
     S = len(idx)
     poses = jnp.asarray(res.poses, f32)
     bg_map = _tracking_background(res, cfg.background_log_odds)
     bg = ppl.background(bg_map)
     sep = jax.jit(jax.vmap(lambda r, a, v, q: ppl.scan_points(bg, r, a, v, q, cfg.max_points)))
     valid = rng > 0
-    Z, Zmask, dropped = sep(jnp.asarray(rng[idx], f32), jnp.asarray(angle[idx], f32),
-                           jnp.asarray(valid[idx]), poses)
+    Z, Zmask, dropped = sep(
+        jnp.asarray(rng[idx], f32), jnp.asarray(angle[idx], f32), jnp.asarray(valid[idx]), poses
+    )
     area = float((np.asarray(slam_map.data) == FREE).sum() * slam_map.resolution**2)
     params = ppl.people_params(lidar.period, 6, max(area, 1.0))
     tcfg = ppl.TrackerConfig(phd=ppl.tracker_phd_config(True))
@@ -315,8 +330,14 @@ def run_robot_demo(config: RobotDemoConfig = RobotDemoConfig(), progress=None) -
     est, emask = np.asarray(info.estimates, np.float64), np.asarray(info.estimate_mask)
     if P:
         seq = jax.jit(ospa_sequence, static_argnames=("p", "c"))
-        o = seq(jnp.asarray(est, f32), jnp.asarray(emask), jnp.asarray(tracks[idx], f32),
-                jnp.asarray(visible[idx]), p=cfg.ospa_order, c=cfg.ospa_cutoff)
+        o = seq(
+            jnp.asarray(est, f32),
+            jnp.asarray(emask),
+            jnp.asarray(tracks[idx], f32),
+            jnp.asarray(visible[idx]),
+            p=cfg.ospa_order,
+            c=cfg.ospa_cutoff,
+        )
         ospa = np.asarray(o, np.float64)
     else:
         ospa = np.where(emask.any(1), cfg.ospa_cutoff, 0.0)
@@ -325,8 +346,10 @@ def run_robot_demo(config: RobotDemoConfig = RobotDemoConfig(), progress=None) -
 
     metrics = {
         "seed": cfg.seed,
-        "world_size_m": [float(world.data.shape[1] * world.resolution),
-                         float(world.data.shape[0] * world.resolution)],
+        "world_size_m": [
+            float(world.data.shape[1] * world.resolution),
+            float(world.data.shape[0] * world.resolution),
+        ],
         "scans": cfg.scans,
         "scan_period_s": lidar.period,
         "scans_processed": int(S),

@@ -25,7 +25,14 @@ from jaxslam.pipelines._slam_loops import LoopConfig, loop_candidates, match_can
 from jaxslam.pipelines.slam_metrics import ate_se2, between_poses, compose_poses, relations_error
 from jaxslam.registration.correlative import CorrelativeConfig, CorrelativeParams
 
-__all__ = ["SlamConfig", "SlamResult", "SlamPipeline", "IncrementalSlam", "frontend_config", "run_slam"]
+__all__ = [
+    "SlamConfig",
+    "SlamResult",
+    "SlamPipeline",
+    "IncrementalSlam",
+    "frontend_config",
+    "run_slam",
+]
 
 
 @dataclass(frozen=True)
@@ -53,7 +60,9 @@ class SlamConfig:
     chunk: int = 100
     optimize_every: int = 200
     frontend: frontend.FrontEndConfig = field(
-        default_factory=lambda: frontend.FrontEndConfig(matcher=CorrelativeConfig(refine_iterations=20))
+        default_factory=lambda: frontend.FrontEndConfig(
+            matcher=CorrelativeConfig(refine_iterations=20)
+        )
     )
     loop: LoopConfig = field(default_factory=LoopConfig)
     odometry_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)
@@ -67,7 +76,9 @@ class SlamConfig:
         if self.odometry not in ("wheel", "none"):
             raise ConfigError(f"odometry must be 'wheel' or 'none', got {self.odometry!r}")
         if self.loops not in ("search", "none"):
-            raise ConfigError(f"loops must be 'search' or 'none' (scancontext: not yet), got {self.loops!r}")
+            raise ConfigError(
+                f"loops must be 'search' or 'none' (scancontext: not yet), got {self.loops!r}"
+            )
         if self.backend not in ("jax", "gtsam"):
             raise ConfigError(f"backend must be 'jax' or 'gtsam', got {self.backend!r}")
         if self.chunk < 1 or self.optimize_every < 1:
@@ -143,14 +154,14 @@ class SlamResult:
             "log_duration_s": self.log_duration_s,
             "realtime_factor": self.log_duration_s / self.time_s if self.time_s > 0 else None,
             "realtime_factor_excluding_compile": (
-                self.log_duration_s / (self.time_s - self.compile_s) if self.time_s > self.compile_s else None
+                self.log_duration_s / (self.time_s - self.compile_s)
+                if self.time_s > self.compile_s
+                else None
             ),
             "scans_per_s": self.poses.shape[0] / self.time_s if self.time_s > 0 else None,
         }
         out.update(self.metrics)
         return out
-
-
 
 
 def _chunk(X, a: int, C: int):
@@ -206,9 +217,11 @@ class IncrementalSlam:
         kf_fe = self.keyframe_frontend_poses()
         # keyframes added since the last solve follow the front end from the last estimate
         est = self.estimates
-        new = compose_poses(est[-1], between_poses(kf_fe[len(est) - 1], kf_fe[len(est):]))
+        new = compose_poses(est[-1], between_poses(kf_fe[len(est) - 1], kf_fe[len(est) :]))
         self.estimates = np.concatenate([est, new.reshape(-1, 3)])
-        if cfg.loops == "search" and (len(self.estimates) - self.last_opt >= cfg.optimize_every or last):
+        if cfg.loops == "search" and (
+            len(self.estimates) - self.last_opt >= cfg.optimize_every or last
+        ):
             self.search()
         return p
 
@@ -231,7 +244,9 @@ class IncrementalSlam:
         found, n = [], 0
         if pairs:
             kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
-            found, n = match_candidates(pairs, self.estimates, kp, km, self.params, self.config.loop)
+            found, n = match_candidates(
+                pairs, self.estimates, kp, km, self.params, self.config.loop
+            )
         self.loops += found
         self.tried += n
         if found:
@@ -253,15 +268,31 @@ class IncrementalSlam:
         lm = np.array([m for _, _, m, _ in loops]).reshape(-1, 3)
         ei, ej = np.concatenate([oi, li]), np.concatenate([oj, lj])
         meas = np.concatenate([om, lm])
-        info = np.concatenate([np.repeat(info_o[None], len(oi), 0), np.repeat(info_l[None], len(li), 0)])
+        info = np.concatenate(
+            [np.repeat(info_o[None], len(oi), 0), np.repeat(info_l[None], len(li), 0)]
+        )
         robust = np.concatenate([np.zeros(len(oi), bool), np.ones(len(li), bool)])
-        g = from_arrays(poses=init, edge_i=ei, edge_j=ej, edge_meas=meas, edge_info=info, robust_mask=robust)
-        res = optimize(g, SolverConfig(kernel=self.config.kernel, kernel_k=self.config.kernel_k),
-                       backend=self.config.backend)
+        g = from_arrays(
+            poses=init, edge_i=ei, edge_j=ej, edge_meas=meas, edge_info=info, robust_mask=robust
+        )
+        res = optimize(
+            g,
+            SolverConfig(kernel=self.config.kernel, kernel_k=self.config.kernel_k),
+            backend=self.config.backend,
+        )
         return poses_to_array(res.values.poses)[: init.shape[0]]
 
-    def finish(self, timestamps, angles, *, build_map: bool = True, origin=None, interrupted=False,
-               t0: float | None = None, compile_s: float = 0.0) -> SlamResult:
+    def finish(
+        self,
+        timestamps,
+        angles,
+        *,
+        build_map: bool = True,
+        origin=None,
+        interrupted=False,
+        t0: float | None = None,
+        compile_s: float = 0.0,
+    ) -> SlamResult:
         """Final solve, every scan's pose from its keyframe, the map; ``origin`` (x, y, theta) is
         where the first scan sits (default: the origin), ``angles`` (N,) the beams' bearings."""
         fe = np.concatenate(self.fe_poses)
@@ -278,14 +309,22 @@ class IncrementalSlam:
         stamps = np.asarray(timestamps)[:S]
         loops = self.loops
         return SlamResult(
-            poses=poses, frontend_poses=fe, timestamps=stamps, keyframes=key, keyframe_poses=estimates,
+            poses=poses,
+            frontend_poses=fe,
+            timestamps=stamps,
+            keyframes=key,
+            keyframe_poses=estimates,
             odometry_edges=np.stack([np.arange(len(key) - 1), np.arange(1, len(key))], -1),
             odometry_measurements=between_poses(kf_fe[:-1], kf_fe[1:]),
             loop_edges=np.array([(c, q) for q, c, _, _ in loops], int).reshape(-1, 2),
             loop_measurements=np.array([m for _, _, m, _ in loops]).reshape(-1, 3),
-            loop_scores=np.array([s for *_, s in loops]), loops_tried=self.tried, grid=grid,
-            time_s=time.perf_counter() - t0 if t0 is not None else 0.0, compile_s=compile_s,
-            log_duration_s=float(np.max(stamps) - np.min(stamps)), interrupted=interrupted,
+            loop_scores=np.array([s for *_, s in loops]),
+            loops_tried=self.tried,
+            grid=grid,
+            time_s=time.perf_counter() - t0 if t0 is not None else 0.0,
+            compile_s=compile_s,
+            log_duration_s=float(np.max(stamps) - np.min(stamps)),
+            interrupted=interrupted,
         )
 
     def _map(self, estimates, ranges, angles):
@@ -296,16 +335,26 @@ class IncrementalSlam:
         cfg = OccupancyConfig(resolution=res, width=w, height=h, max_range=rng)
         valid = ranges > self.config.min_range
         f = jax.jit(occupancy_grid, static_argnames="config")
-        return f(jnp.asarray(estimates), jnp.asarray(np.minimum(ranges, 1e3)), jnp.asarray(angles),
-                 jnp.asarray(valid), jnp.asarray(origin), cfg)
+        return f(
+            jnp.asarray(estimates),
+            jnp.asarray(np.minimum(ranges, 1e3)),
+            jnp.asarray(angles),
+            jnp.asarray(valid),
+            jnp.asarray(origin),
+            cfg,
+        )
 
 
 def frontend_config(config: SlamConfig, beams: int) -> frontend.FrontEndConfig:
     """The front end's static configuration for scans of ``beams`` beams."""
     fc = config.frontend
     return frontend.FrontEndConfig(
-        matcher=fc.matcher, beams=beams, keyframes=fc.keyframes, key_distance=fc.key_distance,
-        key_angle=fc.key_angle, use_odometry=config.odometry == "wheel",
+        matcher=fc.matcher,
+        beams=beams,
+        keyframes=fc.keyframes,
+        key_distance=fc.key_distance,
+        key_angle=fc.key_angle,
+        use_odometry=config.odometry == "wheel",
     )
 
 
@@ -323,9 +372,17 @@ class SlamPipeline:
             and the result has ``interrupted=True``.
     """
 
-    def __init__(self, log, config: SlamConfig = SlamConfig(), *, relations=None, reference=None,
-                 progress: Callable[[int], None] | None = None, build_map: bool = True,
-                 should_stop: Callable[[], bool] | None = None):
+    def __init__(
+        self,
+        log,
+        config: SlamConfig = SlamConfig(),
+        *,
+        relations=None,
+        reference=None,
+        progress: Callable[[int], None] | None = None,
+        build_map: bool = True,
+        should_stop: Callable[[], bool] | None = None,
+    ):
         if len(log) < 2:
             raise ConfigError("a SLAM run needs at least 2 scans")
         self.log, self.config = log, config
@@ -359,7 +416,9 @@ class SlamPipeline:
             k = min(C, S - a)
             tc = time.perf_counter()
             last = a + k >= S
-            core.add(_chunk(X, a, C), k, (pts[a : a + k], mask[a : a + k], ranges[a : a + k]), last=last)
+            core.add(
+                _chunk(X, a, C), k, (pts[a : a + k], mask[a : a + k], ranges[a : a + k]), last=last
+            )
             if a == 1:
                 compile_s = max(time.perf_counter() - tc, 0.0)
             if self.progress is not None:
@@ -367,8 +426,14 @@ class SlamPipeline:
             if not last and self.should_stop is not None and self.should_stop():
                 interrupted = True
                 break
-        result = core.finish(self.log.timestamps, self.log.angles, build_map=self.build_map,
-                             interrupted=interrupted, t0=t0, compile_s=compile_s)
+        result = core.finish(
+            self.log.timestamps,
+            self.log.angles,
+            build_map=self.build_map,
+            interrupted=interrupted,
+            t0=t0,
+            compile_s=compile_s,
+        )
         result.metrics = self._metrics(result)
         return result
 
@@ -378,13 +443,21 @@ class SlamPipeline:
             t1, t2, delta = self.relations
             span = (t1 >= r.timestamps.min()) & (t2 <= r.timestamps.max())
             if span.any():
-                m.update(relations_error(r.timestamps, r.poses, t1[span], t2[span], delta[span]).summary())
-                w = relations_error(r.timestamps, self.log.odom[: len(r.poses)], t1[span], t2[span], delta[span])
+                m.update(
+                    relations_error(
+                        r.timestamps, r.poses, t1[span], t2[span], delta[span]
+                    ).summary()
+                )
+                w = relations_error(
+                    r.timestamps, self.log.odom[: len(r.poses)], t1[span], t2[span], delta[span]
+                )
                 m["wheel_relations_trans_m"] = w.translation_mean
                 m["wheel_relations_rot_deg"] = w.rotation_mean
         if self.reference is not None:
             m["ate_m"] = ate_se2(r.poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2])
-            m["ate_frontend_m"] = ate_se2(r.frontend_poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2])
+            m["ate_frontend_m"] = ate_se2(
+                r.frontend_poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2]
+            )
         return m
 
 

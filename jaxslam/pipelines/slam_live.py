@@ -103,11 +103,19 @@ class LiveSlam:
         driver_stats: ``() -> dict`` of the driver's counters, read at the end (summary).
     """
 
-    def __init__(self, scans: Iterable, config: SlamConfig | None = None, *, beams: int = 360,
-                 initial_pose=None, max_scans: int | None = None, min_points: int = 20,
-                 should_stop: Callable[[], bool] | None = None,
-                 progress: Callable[[int], None] | None = None,
-                 driver_stats: Callable[[], dict] | None = None):
+    def __init__(
+        self,
+        scans: Iterable,
+        config: SlamConfig | None = None,
+        *,
+        beams: int = 360,
+        initial_pose=None,
+        max_scans: int | None = None,
+        min_points: int = 20,
+        should_stop: Callable[[], bool] | None = None,
+        progress: Callable[[int], None] | None = None,
+        driver_stats: Callable[[], dict] | None = None,
+    ):
         config = live_config() if config is None else config
         if config.odometry != "none":
             raise ConfigError("the live path has no wheel odometry: config.odometry must be 'none'")
@@ -120,7 +128,11 @@ class LiveSlam:
             if initial_pose.shape != (3,) or not np.isfinite(initial_pose).all():
                 raise ConfigError(f"initial_pose must be 3 finite numbers, got {initial_pose}")
         self.scans, self.config, self.beams = scans, config, int(beams)
-        self.initial_pose, self.max_scans, self.min_points = initial_pose, max_scans, int(min_points)
+        self.initial_pose, self.max_scans, self.min_points = (
+            initial_pose,
+            max_scans,
+            int(min_points),
+        )
         self.should_stop, self.progress, self.driver_stats = should_stop, progress, driver_stats
         self.params = CorrelativeParams.default(jnp.float64)
         self.fcfg = frontend_config(config, self.beams)
@@ -158,7 +170,9 @@ class LiveSlam:
         cfg = self.config
         q: queue.Queue = queue.Queue()
         halt = threading.Event()
-        reader = threading.Thread(target=self._read, args=(q, halt), name="slam-live-reader", daemon=True)
+        reader = threading.Thread(
+            target=self._read, args=(q, halt), name="slam-live-reader", daemon=True
+        )
         reader.start()
         core = None
         received = skipped = 0
@@ -174,7 +188,11 @@ class LiveSlam:
                 except queue.Empty:
                     continue
                 if item is _END:
-                    reason = "scans" if self.max_scans is not None and received >= self.max_scans else "end_of_stream"
+                    reason = (
+                        "scans"
+                        if self.max_scans is not None and received >= self.max_scans
+                        else "end_of_stream"
+                    )
                     break
                 if isinstance(item, RPLidarError):
                     reason, stream_error = "end_of_stream", f"{type(item).__name__}: {item}"
@@ -184,16 +202,20 @@ class LiveSlam:
                 scan, wall, arrived = item
                 k = received
                 received += 1
-                pts, mask, ranges = bin_scan(scan.angle_rad, scan.range_m, self.beams,
-                                             cfg.min_range, cfg.max_range)
+                pts, mask, ranges = bin_scan(
+                    scan.angle_rad, scan.range_m, self.beams, cfg.min_range, cfg.max_range
+                )
                 if mask.sum() < self.min_points:
                     skipped += 1
                     continue
                 if core is None:
-                    core = IncrementalSlam(cfg, self.fcfg, self.params, (pts, mask, ranges, np.zeros(3)))
+                    core = IncrementalSlam(
+                        cfg, self.fcfg, self.params, (pts, mask, ranges, np.zeros(3))
+                    )
                 else:
-                    x = frontend.FrontEndInputs(jnp.asarray(pts[None]), jnp.asarray(mask[None]),
-                                                jnp.zeros((1, 3)))
+                    x = frontend.FrontEndInputs(
+                        jnp.asarray(pts[None]), jnp.asarray(mask[None]), jnp.zeros((1, 3))
+                    )
                     core.add(x, 1, (pts[None], mask[None], ranges[None]))
                 lags.append(time.perf_counter() - arrived)
                 stamps.append(wall)
@@ -220,8 +242,13 @@ class LiveSlam:
             )
         if cfg.loops == "search" and core.pending_keyframes > 0:
             core.search()
-        res = core.finish(np.asarray(stamps), bin_bearings(self.beams), origin=self.initial_pose,
-                          interrupted=interrupted, t0=t0)
+        res = core.finish(
+            np.asarray(stamps),
+            bin_bearings(self.beams),
+            origin=self.initial_pose,
+            interrupted=interrupted,
+            t0=t0,
+        )
         res.scan_index = np.asarray(index, np.int64)
         lag = np.asarray(lags)
         res.metrics = {
@@ -238,13 +265,17 @@ class LiveSlam:
             "lag_median_s": float(np.median(lag)),
             "lag_p95_s": float(np.percentile(lag, 95)),
             "lag_max_s": float(lag.max()),
-            "arrival_rate_hz": (len(stamps) - 1) / (stamps[-1] - stamps[0]) if stamps[-1] > stamps[0] else None,
+            "arrival_rate_hz": (len(stamps) - 1) / (stamps[-1] - stamps[0])
+            if stamps[-1] > stamps[0]
+            else None,
             "initial_pose": None if self.initial_pose is None else self.initial_pose.tolist(),
         }
         if self.driver_stats is not None:
             st = self.driver_stats()
             res.metrics["driver"] = st
-            res.metrics["driver_nodes_lost"] = int(st.get("overflow_nodes", 0)) + int(st.get("lost_unreported", 0))
+            res.metrics["driver_nodes_lost"] = int(st.get("overflow_nodes", 0)) + int(
+                st.get("lost_unreported", 0)
+            )
             res.metrics["driver_dropped_packets"] = int(st.get("dropped_packets", 0))
         return res
 
@@ -297,4 +328,3 @@ def truth_metrics(res: SlamResult, truth: np.ndarray) -> dict:
         "heading_rmse_deg": float(np.degrees(np.sqrt(np.mean(d[:, 2] ** 2)))),
         "truth_path_m": float(np.sum(np.hypot(*np.diff(ref[:, :2], axis=0).T))),
     }
-

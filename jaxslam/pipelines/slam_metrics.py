@@ -88,7 +88,9 @@ def poses_at_stamps(
     poses = np.asarray(poses, np.float64)
     q = np.asarray(query, np.float64)
     if stamps.ndim != 1 or poses.shape != (stamps.shape[0], 3) or stamps.shape[0] < 1:
-        raise ConfigError(f"stamps (S,) and poses (S, 3) expected, got {stamps.shape}, {poses.shape}")
+        raise ConfigError(
+            f"stamps (S,) and poses (S, 3) expected, got {stamps.shape}, {poses.shape}"
+        )
     order = np.argsort(stamps, kind="stable")  # some logs repeat or reorder stamps
     stamps, poses = stamps[order], poses[order]
     hi = np.clip(np.searchsorted(stamps, q), 1, max(len(stamps) - 1, 1))
@@ -132,7 +134,13 @@ def relations_error(
     tr = np.hypot(e[:, 0], e[:, 1])
     rot = np.degrees(np.abs(_wrap(e[:, 2])))
     return RelationsError(
-        float(tr.mean()), float(tr.std()), float(rot.mean()), float(rot.std()), int(ok.sum()), tr, rot
+        float(tr.mean()),
+        float(tr.std()),
+        float(rot.mean()),
+        float(rot.std()),
+        int(ok.sum()),
+        tr,
+        rot,
     )
 
 

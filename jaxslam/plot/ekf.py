@@ -50,14 +50,23 @@ def plot_slam_map(
     fig, ax = plt.subplots(figsize=(6.5, 6.5))
     ax.plot(true_traj[:, 0], true_traj[:, 1], color="tab:blue", lw=1, label="true path")
     ax.plot(est_traj[:, 0], est_traj[:, 1], color="tab:red", lw=1, ls="--", label="estimated path")
-    ax.scatter(true_landmarks[:, 0], true_landmarks[:, 1], marker="+", s=60, color="tab:blue", label="true landmarks")
+    ax.scatter(
+        true_landmarks[:, 0],
+        true_landmarks[:, 1],
+        marker="+",
+        s=60,
+        color="tab:blue",
+        label="true landmarks",
+    )
     lm = est_landmarks[mask]
     ax.scatter(lm[:, 0], lm[:, 1], marker=".", s=20, color="tab:red", label="estimated landmarks")
     for m, c in zip(lm, est_landmark_covs[mask], strict=True):
         ax.add_patch(sigma_ellipse(m, c, 3.0, color="tab:red", lw=0.8))
     _robot_triangle(ax, true_traj[-1], "tab:blue")
     _robot_triangle(ax, est_traj[-1], "tab:red")
-    ax.add_patch(sigma_ellipse(est_traj[-1, :2], est_pose_cov[:2, :2], 3.0, color="tab:red", lw=1.2))
+    ax.add_patch(
+        sigma_ellipse(est_traj[-1, :2], est_pose_cov[:2, :2], 3.0, color="tab:red", lw=1.2)
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
@@ -67,8 +76,14 @@ def plot_slam_map(
     return save_figure(fig, path, dpi=120)
 
 
-def plot_nees(path: str | Path, avg_nees: np.ndarray, band: tuple[float, float], n_runs: int,
-              fraction: float, dof: int = 3) -> Path:
+def plot_nees(
+    path: str | Path,
+    avg_nees: np.ndarray,
+    band: tuple[float, float],
+    n_runs: int,
+    fraction: float,
+    dof: int = 3,
+) -> Path:
     """Average robot NEES per step with the 95 % chi-square band."""
     fig, ax = plt.subplots(figsize=(7, 3.5))
     t = np.arange(len(avg_nees))
@@ -83,8 +98,13 @@ def plot_nees(path: str | Path, avg_nees: np.ndarray, band: tuple[float, float],
     return save_figure(fig, path, dpi=120)
 
 
-def plot_trajectories(path: str | Path, trajectories: dict[str, np.ndarray], *, landmarks: dict | None = None,
-                      title: str = "") -> Path:
+def plot_trajectories(
+    path: str | Path,
+    trajectories: dict[str, np.ndarray],
+    *,
+    landmarks: dict | None = None,
+    title: str = "",
+) -> Path:
     """2D trajectories (name -> (N, >=2) array) and optional landmark sets (name -> (M, 2))."""
     fig, ax = plt.subplots(figsize=(7, 6))
     styles = ["-", "--", ":", "-."]
@@ -98,7 +118,9 @@ def plot_trajectories(path: str | Path, trajectories: dict[str, np.ndarray], *, 
     for k, (name, lm) in enumerate((landmarks or {}).items()):
         lm = np.asarray(lm)
         if lm.size:
-            ax.scatter(lm[:, 0], lm[:, 1], marker=markers[k % 4], s=25, label=name, color=next(colours))
+            ax.scatter(
+                lm[:, 0], lm[:, 1], marker=markers[k % 4], s=25, label=name, color=next(colours)
+            )
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")

@@ -38,7 +38,9 @@ def plot_scans(
     ax2.plot(counts, ".-", label="points per revolution")
     ax2.set_xlabel("scan")
     ax2.set_ylabel("points per revolution")
-    ax2.set_title(f"{S} revolutions, median {np.median(counts) if S else 0:.0f} points", fontsize=10)
+    ax2.set_title(
+        f"{S} revolutions, median {np.median(counts) if S else 0:.0f} points", fontsize=10
+    )
     return save_figure(fig, path, dpi=110)
 
 

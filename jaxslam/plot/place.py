@@ -82,7 +82,10 @@ def plot_loops(poses, query, match, accepted, correct=None, ax=None, title: str 
     q, m, a = np.asarray(query), np.asarray(match), np.asarray(accepted, bool)
     ok = np.ones_like(a) if correct is None else np.asarray(correct, bool)
     names = ("false loops", "true loops") if correct is not None else (None, "loops")
-    for sel, col, name in ((a & ~ok, "tab:red", names[0]), (a & ok, "tab:green", names[1])):  # true on top
+    for sel, col, name in (
+        (a & ~ok, "tab:red", names[0]),
+        (a & ok, "tab:green", names[1]),
+    ):  # true on top
         for k, (i, j) in enumerate(zip(q[sel], m[sel], strict=True)):
             ax.plot(
                 [xy[i, 0], xy[j, 0]],

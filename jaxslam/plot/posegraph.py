@@ -61,7 +61,11 @@ def plot_before_after(
             ax.plot(xy_before[:, 0], xy_before[:, 1], "-", lw=0.5, color="0.75", label="initial")
         ax.plot(xy[:, 0], xy[:, 1], "-", lw=0.7, color="tab:blue" if p is before else "tab:green",
                 label=name)  # fmt: skip
-        extra = f"; poses moved by up to {moved.max():.2f} m (median {np.median(moved):.2f})" if p is after else ""
+        extra = (
+            f"; poses moved by up to {moved.max():.2f} m (median {np.median(moved):.2f})"
+            if p is after
+            else ""
+        )
         ax.set_title(name + (" (3D, principal-axes projection)" if np.shape(p)[1] == 7 else "") + extra,
                      fontsize=9)  # fmt: skip
         ax.set_aspect("equal", adjustable="box")  # shared limits: the box adapts, not the data

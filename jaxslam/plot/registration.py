@@ -31,14 +31,25 @@ def plot_overlay(
     t, b, a = _thin(target), _thin(source_before, seed=1), _thin(source_after, seed=2)
     # the correction: how far the registration moved the source (median over its points)
     n = min(len(source_before), len(source_after))
-    shift = float(np.median(np.linalg.norm(np.asarray(source_after)[:n, :2] - np.asarray(source_before)[:n, :2], axis=1)))
+    shift = float(
+        np.median(
+            np.linalg.norm(
+                np.asarray(source_after)[:n, :2] - np.asarray(source_before)[:n, :2], axis=1
+            )
+        )
+    )
     # the zoom row: a window 30x the correction (at least 1 m) around the source's median point
     half = max(1.0, 15.0 * shift)
     c = np.median(np.asarray(source_after)[:, :2], axis=0)
     fig, axes = plt.subplots(2, 2, figsize=(12, 11))
     for row, zoom in ((0, False), (1, True)):
-        for ax, s, name, col in ((axes[row, 0], b, "before", "tab:red"), (axes[row, 1], a, "after", "tab:blue")):
-            ax.scatter(t[:, 0], t[:, 1], s=0.6 if zoom else 0.3, c="0.5", label="target", rasterized=True)
+        for ax, s, name, col in (
+            (axes[row, 0], b, "before", "tab:red"),
+            (axes[row, 1], a, "after", "tab:blue"),
+        ):
+            ax.scatter(
+                t[:, 0], t[:, 1], s=0.6 if zoom else 0.3, c="0.5", label="target", rasterized=True
+            )
             ax.scatter(s[:, 0], s[:, 1], s=0.6 if zoom else 0.3, c=col, label=f"source ({name})",
                        rasterized=True)  # fmt: skip
             ax.set_aspect("equal")
@@ -49,7 +60,10 @@ def plot_overlay(
                 ax.set_ylim(c[1] - half, c[1] + half)
                 ax.set_title(f"{name}, zoom: {2 * half:.1f} m window", fontsize=10)
             else:
-                ax.set_title(f"{name} (median correction {shift:.3f} m)" if name == "after" else name, fontsize=10)
+                ax.set_title(
+                    f"{name} (median correction {shift:.3f} m)" if name == "after" else name,
+                    fontsize=10,
+                )
             ax.legend(loc="upper right", markerscale=10, fontsize=8)
     if title:
         fig.suptitle(title)

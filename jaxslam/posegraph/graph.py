@@ -278,8 +278,13 @@ def graph_sizes(graph: PoseGraph) -> dict[str, int]:
     }
 
 
-def from_g2o(data, *, anchor_sigma: float | None = 1e-4, capacity: tuple[int, int] | None = None,
-             dtype=np.float64) -> PoseGraph:
+def from_g2o(
+    data,
+    *,
+    anchor_sigma: float | None = 1e-4,
+    capacity: tuple[int, int] | None = None,
+    dtype=np.float64,
+) -> PoseGraph:
     """The padded :class:`PoseGraph` of what :func:`jaxslam.io.g2o.read_g2o` read (a ``G2OData``:
     the reader returns the file's contents, the pose-graph package builds its own structure).
 

@@ -18,7 +18,13 @@ from jaxslam.errors import ConfigError
 
 __all__ = ["to_gtsam", "values_from_gtsam", "optimize_gtsam", "gtsam_error"]
 
-_KERNELS = {"huber": "Huber", "cauchy": "Cauchy", "gm": "GemanMcClure", "geman_mcclure": "GemanMcClure", "dcs": "DCS"}
+_KERNELS = {
+    "huber": "Huber",
+    "cauchy": "Cauchy",
+    "gm": "GemanMcClure",
+    "geman_mcclure": "GemanMcClure",
+    "dcs": "DCS",
+}
 
 
 def _np(x):

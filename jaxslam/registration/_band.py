@@ -24,6 +24,7 @@ def window_ids(q: Float[Array, "C 2"], m: int, search: ScanWindow) -> Int[Array,
     offs = jnp.arange(-search.half_width, search.half_width + 1, dtype=jnp.int32)
     return centre[:, None] + offs[None, :]
 
+
 def atan2(y, x):
     """atan2 by octant folding and a minimax polynomial for atan on [0, 1] (|error| < 1e-5 rad,
     enough to round a band shift): XLA:CPU's atan2 costs ~10 ns per element."""
@@ -38,6 +39,7 @@ def atan2(y, x):
     a = jnp.where(ay > ax, 0.5 * np.pi - a, a)
     a = jnp.where(x < 0, np.pi - a, a)
     return jnp.where(y < 0, -a, a)
+
 
 def _band_shift(x, y, qmask, search: ScanWindow, beams, limit, weight=None):
     """Beam shifts of bands (see :class:`ScanWindow`).
@@ -83,6 +85,7 @@ def _band_shift(x, y, qmask, search: ScanWindow, beams, limit, weight=None):
     shift = atan2(s_, c_) / search.angle_increment
     return jnp.clip(jnp.round(shift), -limit, limit).astype(jnp.int32)
 
+
 class BandMatch(NamedTuple):
     """Band nearest neighbours of queries laid out as (S, L): S segments of L consecutive beams.
 
@@ -101,10 +104,12 @@ class BandMatch(NamedTuple):
     fields: tuple
     j: Array | None
 
+
 def band_layout(n: int, search: ScanWindow) -> tuple[int, int]:
     """(S, L): the segments of ``n`` queries for a band search (the last segment padded)."""
     L = n if search.segment_beams <= 0 else min(search.segment_beams, n)
     return -(-n // L), L
+
 
 def to_segments(a, S: int, L: int):
     """(n, ...) -> (S, L, ...), padding with zeros / False."""
@@ -112,6 +117,7 @@ def to_segments(a, S: int, L: int):
     if S * L > n:
         a = jnp.pad(a, [(0, S * L - n)] + [(0, 0)] * (a.ndim - 1))
     return a.reshape((S, L) + a.shape[1:])
+
 
 def band_segments(
     index: NeighborIndex,
@@ -160,7 +166,9 @@ def band_segments(
     qw = None if qweight is None else to_segments(jax.lax.stop_gradient(qweight), S, L)
     sl = (slice(None), slice(None, None, search.shift_stride))  # the beams the shift looks at
     beams = np.arange(npad).reshape(S, L)[sl]
-    sft = _band_shift(x[sl], y[sl], qmask[sl], search, beams, npad, None if qw is None else qw[sl])  # (S,)
+    sft = _band_shift(
+        x[sl], y[sl], qmask[sl], search, beams, npad, None if qw is None else qw[sl]
+    )  # (S,)
     base = jnp.arange(S, dtype=jnp.int32) * L
     start = pad + base + sft - w
 
@@ -200,6 +208,7 @@ def band_segments(
         px = py = None
     return BandMatch(best, qmask, px, py, tuple(out_f), j)
 
+
 def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
     """Band nearest neighbours with per-target fields carried along, without any gather.
 
@@ -220,6 +229,7 @@ def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
         for g, f in zip(r.fields, fields, strict=True)
     ]
     return j, jnp.where(found, best, jnp.inf), jnp.stack([px, py], -1), pf
+
 
 def band_nearest(index: NeighborIndex, q, qmask, search: ScanWindow):
     j, d2, _, _ = band_match(index, q, qmask, search)

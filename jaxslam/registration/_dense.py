@@ -17,6 +17,7 @@ def brute_d2(index: NeighborIndex, qc):
     d2 = jnp.sum((index.points[None, :, :] - qc[:, None, :]) ** 2, -1)
     return jnp.where(index.mask[None, :], d2, jnp.inf)
 
+
 def k_smallest(d2: Float[Array, "C L"], k: int):
     """Positions (C, k) of the k smallest entries of each row, ascending, by k passes of a
     packed integer minimum (XLA:CPU's top_k is a sort, several times slower for k << L)."""
@@ -32,10 +33,12 @@ def k_smallest(d2: Float[Array, "C L"], k: int):
         out.append((last & ((1 << bits) - 1)).astype(jnp.int32))
     return jnp.stack(out, -1)
 
+
 def argmin_packed(d2: Float[Array, "C L"]) -> Int[Array, " C"]:
     """argmin over the last axis via one integer min (the float bits of d2 >= 0 are ordered);
     the lowest bits of the key hold the candidate slot. Much faster than argmin on XLA:CPU."""
     return k_smallest(d2, 1)[:, 0]
+
 
 def chunked(fn, q: Array, chunk: int):
     """Apply fn to chunks of q along axis 0 (pads to a multiple of chunk)."""

@@ -32,16 +32,24 @@ def _kdtree_host(points, mask, queries, k: int, search: KDTree):
         # balanced_tree=False (sliding midpoint): the median build recursed without end inside
         # XLA's callback threads (a segfault), the sliding-midpoint build does not
         tree = cKDTree(np.ascontiguousarray(points[valid]), balanced_tree=False)
-        d, j = tree.query(np.ascontiguousarray(queries[qok]), k=kk, distance_upper_bound=bound, workers=search.workers)
+        d, j = tree.query(
+            np.ascontiguousarray(queries[qok]),
+            k=kk,
+            distance_upper_bound=bound,
+            workers=search.workers,
+        )
         d, j = d.reshape(qok.size, kk), j.reshape(qok.size, kk)
         found = np.isfinite(d)
         idx[qok, :kk] = np.where(found, valid[np.minimum(j, valid.size - 1)], 0)
         ok[qok, :kk] = found
     return idx, ok
 
+
 def kdtree_query(index: NeighborIndex, queries, k: int, search: KDTree):
     """(N, k) indices of the k nearest valid target points (nearest first) and their validity."""
     n = queries.shape[0]
     shapes = (jax.ShapeDtypeStruct((n, k), jnp.int32), jax.ShapeDtypeStruct((n, k), jnp.bool_))
     host = functools.partial(_kdtree_host, k=k, search=search)
-    return jax.pure_callback(host, shapes, index.points, index.mask, queries, vmap_method="sequential")
+    return jax.pure_callback(
+        host, shapes, index.points, index.mask, queries, vmap_method="sequential"
+    )

@@ -90,7 +90,9 @@ def gicp_mahalanobis(nq, np_rot, eps):
     The sum's eigenvalues are at least 2 eps, so the inverse is always finite."""
     d = nq.shape[-1]
     a = 1.0 - eps
-    C = 2.0 * jnp.eye(d, dtype=nq.dtype) - a * (nq[:, :, None] * nq[:, None, :] + np_rot[:, :, None] * np_rot[:, None, :])
+    C = 2.0 * jnp.eye(d, dtype=nq.dtype) - a * (
+        nq[:, :, None] * nq[:, None, :] + np_rot[:, :, None] * np_rot[:, None, :]
+    )
     return sym_inverse(C)
 
 
@@ -148,7 +150,10 @@ def sum_all(terms, axes):
     ``lax.reduce`` fails on terms that do not depend on the input)."""
     zero = jnp.zeros((), terms[0].dtype)
     return jax.lax.reduce(
-        tuple(terms), (zero,) * len(terms), lambda xs, ys: tuple(a + b for a, b in zip(xs, ys, strict=True)), axes
+        tuple(terms),
+        (zero,) * len(terms),
+        lambda xs, ys: tuple(a + b for a, b in zip(xs, ys, strict=True)),
+        axes,
     )
 
 

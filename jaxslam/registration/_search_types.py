@@ -14,11 +14,13 @@ from jaxslam._types import Array, Bool, Float, Int
 
 BIG = 1.0e6  # coordinate of empty table slots (metres); its square is finite in float32
 
+
 @dataclass(frozen=True)
 class BruteForce:
     """Exact all-pairs search, ``chunk`` query points at a time."""
 
     chunk: int = 1024
+
 
 @dataclass(frozen=True)
 class ScanWindow:
@@ -56,6 +58,7 @@ class ScanWindow:
     band: bool = True
     segment_beams: int = 0
     shift_stride: int = 2
+
 
 @dataclass(frozen=True)
 class VoxelHash:
@@ -97,6 +100,7 @@ class VoxelHash:
     exact: bool = False
     radius: float | None = None
 
+
 @dataclass(frozen=True)
 class KDTree:
     """Exact search by SciPy's ``cKDTree`` on the host, through ``jax.pure_callback``.
@@ -117,7 +121,9 @@ class KDTree:
     workers: int = 1
     radius: float | None = None
 
+
 SearchConfig = BruteForce | ScanWindow | VoxelHash | KDTree
+
 
 class NeighborIndex(NamedTuple):
     """Search structure of one target (a pytree; vmap over it for batches).

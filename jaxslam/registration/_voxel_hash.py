@@ -20,7 +20,9 @@ def cell_coords(points: Float[Array, "N d"], cell_size) -> Int[Array, "N d"]:
     """Integer grid cells ``floor(p / cell_size)`` (int32)."""
     return jnp.floor(points / cell_size).astype(jnp.int32)
 
+
 _PRIMES = (73856093, 19349663, 83492791)
+
 
 def hash_cells(cells: Int[Array, "... d"], table_size: int) -> Int[Array, ...]:
     """Linear spatial hash ``(sum_k c_k P_k) mod table_size`` (uint32 wrap-around, power-of-2
@@ -31,14 +33,17 @@ def hash_cells(cells: Int[Array, "... d"], table_size: int) -> Int[Array, ...]:
         h = h + c[..., k] * jnp.uint32(_PRIMES[k])
     return (h & jnp.uint32(table_size - 1)).astype(jnp.int32)
 
+
 def table_size(m: int, load: float) -> int:
     n = max(int(np.ceil(load * m)), 16)
     return 1 << int(np.ceil(np.log2(n)))
+
 
 def block_offsets(d: int, block: int) -> np.ndarray:
     r = np.arange(block) - (block // 2 if block % 2 == 1 else 0)
     grids = np.meshgrid(*([r] * d), indexing="ij")
     return np.stack([g.ravel() for g in grids], -1).astype(np.int32)
+
 
 def _voxel_slots(index: NeighborIndex, q: Float[Array, "C d"], search: VoxelHash):
     """Hash buckets (C, B) of the block around each query and the flat slots (C, B*K)."""
@@ -54,6 +59,7 @@ def _voxel_slots(index: NeighborIndex, q: Float[Array, "C d"], search: VoxelHash
     j = (h[:, :, None] * k + jnp.arange(k, dtype=jnp.int32)).reshape(c, -1)
     return h, j
 
+
 def _voxel_base(q, search: VoxelHash):
     """Cell of the block's first offset axis origin: floor(q / c) (odd block) or
     floor(q / c - 1/2) (block 2), and the block's lower/upper corners (C, d)."""
@@ -67,6 +73,7 @@ def _voxel_base(q, search: VoxelHash):
         lo, hi = base - h, base + h + 1
     return base, lo.astype(q.dtype) * c, hi.astype(q.dtype) * c
 
+
 def _certified(index: NeighborIndex, q, h, dk, search: VoxelHash):
     """Whether the block around each query holds every target point closer than ``dk`` (C,):
     ``dk`` is within the distance to the block's boundary, and every bucket of the block that
@@ -79,10 +86,13 @@ def _certified(index: NeighborIndex, q, h, dk, search: VoxelHash):
     r = jnp.min(jnp.minimum(q - lo, hi - q), -1)
     ok = dk <= r * r
     full = index.overflow[h]  # (C, B): buckets that dropped points
-    cells = (base[:, None, :] + jnp.asarray(block_offsets(d, search.block))[None]).astype(q.dtype) * c
+    cells = (base[:, None, :] + jnp.asarray(block_offsets(d, search.block))[None]).astype(
+        q.dtype
+    ) * c
     gap = jnp.maximum(jnp.maximum(cells - q[:, None, :], q[:, None, :] - (cells + c)), 0.0)
     far = jnp.sum(gap * gap, -1) > dk[:, None]
     return ok & jnp.all(~full | far, -1)
+
 
 def _refine_rounds(queries, todo, solve, out, per_round: int):
     """Answer the queries flagged ``todo`` again with ``solve``, ``per_round`` at a time.
@@ -109,6 +119,7 @@ def _refine_rounds(queries, todo, solve, out, per_round: int):
 
     return jax.lax.fori_loop(0, rounds, body, tuple(out))
 
+
 def _wider_blocks(search: VoxelHash) -> list[int]:
     """Blocks of the exact-search cascade after ``search.block``: one ring of cells more (most
     uncertified queries are certified there), then (with ``radius``) the block that holds the
@@ -121,7 +132,10 @@ def _wider_blocks(search: VoxelHash) -> list[int]:
         return []
     return [first, final] if first < final else [final]
 
-def exact_search(index: NeighborIndex, queries, query_mask, search: VoxelHash, voxel_solve, brute_solve, out):
+
+def exact_search(
+    index: NeighborIndex, queries, query_mask, search: VoxelHash, voxel_solve, brute_solve, out
+):
     """The exact-search cascade of ``VoxelHash(exact=True)``: queries that the block did not
     certify are searched with wider blocks (:func:`_wider_blocks`), and the rest by brute
     force over the whole target."""
@@ -137,16 +151,19 @@ def exact_search(index: NeighborIndex, queries, query_mask, search: VoxelHash, v
         out = _refine_rounds(queries, todo, solve, out, per_round)
     return out
 
+
 def _voxel_d2(index: NeighborIndex, q, j):
     d2 = (index.table_pts[0][j] - q[:, 0, None]) ** 2
     for a in range(1, q.shape[-1]):
         d2 = d2 + (index.table_pts[a][j] - q[:, a, None]) ** 2
     return d2
 
+
 def voxel_candidates(index: NeighborIndex, q: Float[Array, "C d"], search: VoxelHash):
     """Candidate target indices (C, B*K) and squared distances for queries q."""
     _, j = _voxel_slots(index, q, search)
     return index.table_idx[j], _voxel_d2(index, q, j)
+
 
 def voxel_nearest(index: NeighborIndex, qc, search: VoxelHash, certify: bool = True):
     """Nearest candidate of the block: (index, d2 (inf if none)), and whether it is certified
@@ -164,6 +181,7 @@ def voxel_nearest(index: NeighborIndex, qc, search: VoxelHash, certify: bool = T
         return best, dbest
     return best, dbest, _certified(index, qc, h, dbest, search)
 
+
 def k_nearest_exact(index: NeighborIndex, queries, k: int, search: VoxelHash, query_mask=None):
     """k nearest neighbours, exact at any distance (see ``VoxelHash.exact``)."""
     m = index.points.shape[0]
@@ -180,6 +198,7 @@ def k_nearest_exact(index: NeighborIndex, queries, k: int, search: VoxelHash, qu
     out = chunked(voxel_solve(search), queries, search.chunk)
     nb, valid, _ = exact_search(index, queries, query_mask, search, voxel_solve, brute_solve, out)
     return nb, valid
+
 
 def _voxel_knn(index: NeighborIndex, qc, kk: int, search: VoxelHash):
     """The kk nearest candidates of the block: (indices, valid, certified). A candidate counts

@@ -173,8 +173,12 @@ def likelihood_grid(
     k = _gaussian_kernel(params.sigma / res, config.blur_radius, dtype)
     img = acc[None, None]
     dn = ("NCHW", "OIHW", "NCHW")
-    img = jax.lax.conv_general_dilated(img, k[None, None, :, None], (1, 1), "SAME", dimension_numbers=dn)
-    img = jax.lax.conv_general_dilated(img, k[None, None, None, :], (1, 1), "SAME", dimension_numbers=dn)
+    img = jax.lax.conv_general_dilated(
+        img, k[None, None, :, None], (1, 1), "SAME", dimension_numbers=dn
+    )
+    img = jax.lax.conv_general_dilated(
+        img, k[None, None, None, :], (1, 1), "SAME", dimension_numbers=dn
+    )
     values = 1.0 - jnp.exp(-params.gain * img[0, 0])
     c = config.coarse_factor
     padded = jnp.pad(values, ((0, c - 1), (0, c - 1)))
@@ -199,7 +203,9 @@ def _catmull_rom(t):
     )
 
 
-def grid_lookup(grid: LikelihoodGrid, xy: Float[Array, "N 2"], resolution: float) -> Float[Array, " N"]:
+def grid_lookup(
+    grid: LikelihoodGrid, xy: Float[Array, "N 2"], resolution: float
+) -> Float[Array, " N"]:
     """Bicubic (Catmull-Rom) interpolation of the likelihood at world points (0 outside the grid).
 
     Bicubic rather than bilinear so that the field is C1 and Gauss-Newton converges to sub-cell
@@ -278,6 +284,7 @@ def correlative_search(
     sub = jnp.stack(jnp.meshgrid(sub, sub, indexing="ij"), -1).reshape(-1, 2)  # (c*c, 2)
     fine_offs = offs[t_idx][:, None, :] + sub[None]  # (k, c*c, 2)
     fine_offs = jnp.clip(fine_offs, -W, W)
+
     def fine_score(a, o):  # interpolated: the fine level ranks candidates below one cell apart
         pose = jnp.stack([prior[0] + o[0] * res, prior[1] + o[1] * res, thetas[a]])
         return match_score(grid, points, mask, pose, config) - _prior_cost(pose, prior, params)
@@ -294,11 +301,14 @@ def correlative_search(
 def _prior_cost(pose, prior, params):
     d = pose - prior
     dt = jnp.arctan2(jnp.sin(d[2]), jnp.cos(d[2]))
-    return (params.prior_translation**2) * (d[0] ** 2 + d[1] ** 2) + (params.prior_rotation * dt) ** 2
+    return (params.prior_translation**2) * (d[0] ** 2 + d[1] ** 2) + (
+        params.prior_rotation * dt
+    ) ** 2
 
 
-def refine_pose(grid, points, mask, pose, params: CorrelativeParams, config: CorrelativeConfig,
-                prior=None):
+def refine_pose(
+    grid, points, mask, pose, params: CorrelativeParams, config: CorrelativeConfig, prior=None
+):
     """Levenberg-Marquardt on ``mean_i (1 - G(T(pose) p_i))^2`` (Hector SLAM) plus the motion
     prior's terms around ``prior`` (default: the start pose), fixed iterations."""
     w = mask.astype(points.dtype) / jnp.sqrt(jnp.maximum(jnp.sum(mask), 1).astype(points.dtype))
@@ -308,8 +318,13 @@ def refine_pose(grid, points, mask, pose, params: CorrelativeParams, config: Cor
         r = w * (1.0 - grid_lookup(grid, _transform(p, points), config.resolution))
         d = p - prior
         dt = jnp.arctan2(jnp.sin(d[2]), jnp.cos(d[2]))
-        extra = jnp.stack([params.prior_translation * d[0], params.prior_translation * d[1],
-                           params.prior_rotation * dt])
+        extra = jnp.stack(
+            [
+                params.prior_translation * d[0],
+                params.prior_translation * d[1],
+                params.prior_rotation * dt,
+            ]
+        )
         return jnp.concatenate([r, extra])
 
     def body(carry, _):
@@ -342,4 +357,6 @@ def correlative_match(
     """Search the window around ``prior`` (world frame) and refine; scan points in the laser frame."""
     search_pose, search_score = correlative_search(grid, points, mask, prior, config, params)
     pose = refine_pose(grid, points, mask, search_pose, params, config, prior)
-    return MatchResult(pose, search_pose, match_score(grid, points, mask, pose, config), search_score)
+    return MatchResult(
+        pose, search_pose, match_score(grid, points, mask, pose, config), search_score
+    )

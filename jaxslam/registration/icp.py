@@ -180,12 +180,17 @@ class ICPConfig:
                         f"invalid VoxelHash {s!r} (cell_size > 0, capacity >= 1, block 2 or odd, radius > 0 or None)"
                     )
             if isinstance(s, ScanWindow) and (
-                not s.angle_increment > 0 or s.half_width < 0 or s.segment_beams < 0 or s.shift_stride < 1
+                not s.angle_increment > 0
+                or s.half_width < 0
+                or s.segment_beams < 0
+                or s.shift_stride < 1
             ):
                 raise ConfigError(f"invalid ScanWindow {s!r}")
             if isinstance(s, BruteForce) and s.chunk < 1:
                 raise ConfigError(f"invalid BruteForce {s!r}")
-            if isinstance(s, KDTree) and (s.workers == 0 or (s.radius is not None and not s.radius > 0)):
+            if isinstance(s, KDTree) and (
+                s.workers == 0 or (s.radius is not None and not s.radius > 0)
+            ):
                 raise ConfigError(f"invalid KDTree {s!r} (workers != 0, radius > 0 or None)")
 
 
@@ -278,7 +283,13 @@ def _cloud_normals(pts, mask, config: ICPConfig, index=None, differentiable=Fals
     ns = config.normal_search or config.search
     nidx = index if (index is not None and ns == config.search) else None
     return estimate_normals(
-        pts, mask, ns, config.normal_k, index=nidx, knn=config.method == "gicp", differentiable=differentiable
+        pts,
+        mask,
+        ns,
+        config.normal_k,
+        index=nidx,
+        knn=config.method == "gicp",
+        differentiable=differentiable,
     )
 
 
@@ -287,7 +298,9 @@ def _fused_band(config: ICPConfig, dim: int) -> bool:
     return dim == 2 and config.method == "p2plane" and isinstance(s, ScanWindow) and s.band
 
 
-def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, points=False):
+def _band_p2plane_sums(
+    src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, points=False
+):
     """Point-to-plane normal equations of a 2D scan pair with the band search, as one fused
     pass over the (segment, beam) layout: transform, band match, residual, robust weight and the
     sums are computed per point without materialising (N, 2) arrays (3-4x faster per iteration
@@ -314,7 +327,14 @@ def _band_p2plane_sums(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, co
     r2 = sx * sx + sy * sy
     qweight = jnp.where(r2 > 0, jax.lax.rsqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # loop-invariant
     m = band_segments(
-        tgt.index, (x, y), src.mask, config.search, fields, with_index=False, with_points=points, qweight=qweight
+        tgt.index,
+        (x, y),
+        src.mask,
+        config.search,
+        fields,
+        with_index=False,
+        with_points=points,
+        qweight=qweight,
     )
     S, L = m.d2.shape
     xs, ys = to_segments(x, S, L), to_segments(y, S, L)  # with their gradient
@@ -348,7 +368,9 @@ def _default_params(config: ICPConfig, dtype) -> ICPParams:
     )
 
 
-def _associate(src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, src_normals=None):
+def _associate(
+    src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, src_normals=None
+):
     """Correspondences at T: transformed source points, targets, target normals, weights,
     inliers, and (gicp) the Mahalanobis matrices of the pairs (else None)."""
     p = transform_points(T, src.points)
@@ -548,7 +570,9 @@ def _stage_plan(stages, config: ICPConfig, B: int):
     for frac_it, frac_cap in stages:
         if not (0 < frac_it <= 1 and 0 < frac_cap <= 1):
             raise ConfigError(f"icp_batch stages need fractions in (0, 1], got {stages!r}")
-        until = min(config.max_iterations, max(last + 1, int(np.ceil(frac_it * config.max_iterations))))
+        until = min(
+            config.max_iterations, max(last + 1, int(np.ceil(frac_it * config.max_iterations)))
+        )
         plan.append((until, max(1, min(B, int(np.ceil(frac_cap * B))))))
         last = until
     if last < config.max_iterations:

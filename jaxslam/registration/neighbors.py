@@ -108,6 +108,7 @@ def build_index(
     overflow = jnp.zeros((t,), bool).at[jnp.where(dropped, bs, t)].set(True, mode="drop")
     return NeighborIndex(points, mask, table_idx, table_pts, overflow)
 
+
 def knn_candidates(
     index: NeighborIndex, q: Float[Array, "C d"], search: SearchConfig
 ) -> tuple[Int[Array, "C L"], Float[Array, "C L"]]:
@@ -130,12 +131,14 @@ def knn_candidates(
         d2 = jnp.sum((index.points[None, :, :] - q[:, None, :]) ** 2, -1)
     return jnp.where(valid, idx, 0), jnp.where(valid, d2, inf)
 
+
 def _chunk_of(search: SearchConfig, m: int) -> int:
     if isinstance(search, ScanWindow):
         return 1 << 30
     if isinstance(search, BruteForce):
         return max(1, min(search.chunk, (1 << 21) // max(m, 1)))
     return search.chunk
+
 
 def nearest(
     index: NeighborIndex,
@@ -184,6 +187,7 @@ def nearest(
 
     best, dbest, _ = exact_search(index, queries, query_mask, search, voxel_solve, brute_solve, out)
     return best, dbest
+
 
 def k_nearest(
     index: NeighborIndex,

@@ -60,7 +60,9 @@ def _eig3_smallest(a: Float[Array, "... 3 3"]) -> Float[Array, "... 3"]:
     r = jnp.linalg.det(b) / 2
     # arccos guarded at |r| >= 1 (repeated eigenvalues) so that its gradient stays finite
     inside = jnp.abs(r) < 1
-    phi = jnp.where(inside, jnp.arccos(jnp.where(inside, r, 0.0)), jnp.where(r >= 1, 0.0, jnp.pi)) / 3
+    phi = (
+        jnp.where(inside, jnp.arccos(jnp.where(inside, r, 0.0)), jnp.where(r >= 1, 0.0, jnp.pi)) / 3
+    )
     lam = q + 2 * p * jnp.cos(phi + 2 * jnp.pi / 3)  # smallest eigenvalue
     m = a - lam[..., None, None] * eye
     r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]

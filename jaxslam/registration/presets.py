@@ -82,7 +82,9 @@ def scan_config(
     del num_beams
     if half_width is None:
         half_width = 4 if band else 8
-    win = ScanWindow(angle_min, angle_increment, half_width=half_width, band=band, segment_beams=segment_beams)
+    win = ScanWindow(
+        angle_min, angle_increment, half_width=half_width, band=band, segment_beams=segment_beams
+    )
     kw = dict(
         method=method,
         max_correspondence_distance=max_correspondence_distance,

@@ -51,14 +51,19 @@ class Explorer:
                  max_range: float = 12.0, min_frontier_cells: int = 5,
                  min_goal_distance: float = 1.0, stand_off: float = 0.5) -> None:  # fmt: skip
         if clearance <= 0 or beams < 8 or max_range <= 0 or min_frontier_cells < 1:
-            raise ConfigError("Explorer: need clearance > 0, beams >= 8, max_range > 0, min_frontier_cells >= 1")
+            raise ConfigError(
+                "Explorer: need clearance > 0, beams >= 8, max_range > 0, min_frontier_cells >= 1"
+            )
         if abs(world_map.origin[2]) > 1e-9:
             raise ConfigError("Explorer: rotated maps are not supported")
         from jaxslam.sim.laser import grid_world, raycast
 
         self.map = world_map
         self.clearance, self.max_range = float(clearance), float(max_range)
-        self.min_frontier_cells, self.min_goal_distance = int(min_frontier_cells), float(min_goal_distance)
+        self.min_frontier_cells, self.min_goal_distance = (
+            int(min_frontier_cells),
+            float(min_goal_distance),
+        )
         if not 0 <= stand_off < self.min_goal_distance:
             raise ConfigError("Explorer: need 0 <= stand_off < min_goal_distance")
         self.stand_off = float(stand_off)
@@ -102,7 +107,9 @@ class Explorer:
         """Fraction of the world's free cells connected to ``reachable_from`` (x, y) that are seen."""
         free = np.asarray(self.map.data) == FREE
         lab, _ = ndimage.label(free)
-        c = np.floor((np.asarray(reachable_from[:2]) - self.map.origin[:2]) / self.map.resolution).astype(int)
+        c = np.floor(
+            (np.asarray(reachable_from[:2]) - self.map.origin[:2]) / self.map.resolution
+        ).astype(int)
         comp = lab == lab[c[1], c[0]]
         return float((self.seen & comp).sum() / max(comp.sum(), 1))
 

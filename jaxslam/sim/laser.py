@@ -782,11 +782,15 @@ class LiveWorld:
             "route_corners": int(self.path.shape[0]),
             "route_planned_legs": 0 if self.plan is None else int(self.plan.planned_legs),
             "route_length_m": 0.0 if self.plan is None else self.plan.length_m,
-            **({} if self.explorer is None else {
-                "explore_goals": len(self.explorer.goals),
-                "explore_finished": self.explorer.finished,
-                "explore_coverage": self.explorer.coverage(self.start),
-            }),  # fmt: skip
+            **(
+                {}
+                if self.explorer is None
+                else {
+                    "explore_goals": len(self.explorer.goals),
+                    "explore_finished": self.explorer.finished,
+                    "explore_coverage": self.explorer.coverage(self.start),
+                }
+            ),  # fmt: skip
             "people": self.people_count,
             "lidar": dataclasses.asdict(self.lidar),
             "robot": dataclasses.asdict(self.robot),

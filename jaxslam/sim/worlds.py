@@ -68,7 +68,9 @@ class CloisterScenario:
         if self.steps < 1:
             raise ConfigError(f"CloisterScenario.steps must be >= 1, got {self.steps}")
         if min(self.q) <= 0 or min(self.s) <= 0:
-            raise ConfigError(f"CloisterScenario noise must be positive, got q={self.q}, s={self.s}")
+            raise ConfigError(
+                f"CloisterScenario noise must be positive, got q={self.q}, s={self.s}"
+            )
         if not self.max_range > 0:
             raise ConfigError(f"CloisterScenario.max_range must be positive, got {self.max_range}")
 
@@ -97,7 +99,9 @@ class SimRun(NamedTuple):
     landmarks: Float[Array, "N 2"]
 
 
-def simulate(key: Key, scenario: CloisterScenario = CloisterScenario(), dtype=jnp.float64) -> SimRun:
+def simulate(
+    key: Key, scenario: CloisterScenario = CloisterScenario(), dtype=jnp.float64
+) -> SimRun:
     """Simulate the course scenario. The true robot moves with the nominal control; the filter
     receives odometry perturbed by N(0, diag(q^2)), as in the course.
 

@@ -72,7 +72,9 @@ class ETPHDConfig(PHDConfig):
     def __post_init__(self):
         super().__post_init__()
         if self.gate != float("inf"):
-            raise ConfigError("ETPHDConfig: the measurement gate is not used by the extended filter")
+            raise ConfigError(
+                "ETPHDConfig: the measurement gate is not used by the extended filter"
+            )
         if not self.birth_missed_detection:
             raise ConfigError(
                 "ETPHDConfig: birth_missed_detection=False is implemented for the point filter only"

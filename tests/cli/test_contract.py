@@ -75,7 +75,9 @@ def test_every_command_is_listed():
     for name, where in COVERED_BY.items():
         file, test = where.split("::")
         text = (root / file).read_text()
-        assert f"def {test}(" in text and 'contract_problems(' in text and f'"{name}"' in text, where
+        assert f"def {test}(" in text and "contract_problems(" in text and f'"{name}"' in text, (
+            where
+        )
 
 
 def _world(folder: Path):
@@ -142,7 +144,9 @@ def checkpoint(tmp_path_factory):
 
     model = pcrnet_config("tiny")
     path = tmp_path_factory.mktemp("ck") / "checkpoint.npz"
-    return save_checkpoint(path, init_params(jax.random.PRNGKey(0), model), model, {"num_points": 32})
+    return save_checkpoint(
+        path, init_params(jax.random.PRNGKey(0), model), model, {"num_points": 32}
+    )
 
 
 def _argv(template, values) -> list[str]:
@@ -218,9 +222,13 @@ def test_contract(name, inputs, tmp_path, capsys, monkeypatch, request):
     listed = [o["path"] for o in s["outputs"]]
     # and the independent view: exactly the listed files (and the two that were there) are present
     assert sorted(p.name for p in out.iterdir()) == sorted({*listed, "summary.json", "other.txt"})
-    closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(f"jaxslam {name}: ")]
+    closing = [
+        ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(f"jaxslam {name}: ")
+    ]
     n = len(listed)
-    assert len(closing) == 1 and closing[0].startswith(f"jaxslam {name}: wrote {n} file{'s' * (n != 1)} to {out} (")
+    assert len(closing) == 1 and closing[0].startswith(
+        f"jaxslam {name}: wrote {n} file{'s' * (n != 1)} to {out} ("
+    )
     assert all(p in closing[0] for p in listed)
 
     # the same command may write into its own folder again (checked on the cheapest command)

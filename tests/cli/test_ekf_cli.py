@@ -58,7 +58,10 @@ def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log, capsys):
     # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "ekf")
     assert contract_problems(tmp_path, "ekf") == []
     closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam ekf: ")]
-    assert closing == [f"jaxslam ekf: wrote 2 files to {tmp_path} (ekf_map.png, nees.png); " + closing[0].split("; ", 1)[1]]
+    assert closing == [
+        f"jaxslam ekf: wrote 2 files to {tmp_path} (ekf_map.png, nees.png); "
+        + closing[0].split("; ", 1)[1]
+    ]
     s = json.loads((tmp_path / "summary.json").read_text())
     for png in ("ekf_map.png", "nees.png"):
         assert (tmp_path / png).stat().st_size > 10_000
@@ -72,7 +75,10 @@ def test_ekf_sim_writes_pictures_and_summary(tmp_path, bar_log, capsys):
     # the same Monte Carlo through the library (run i uses key i), its NEES band from scipy
     sc = CloisterScenario(steps=200)
     mc = monte_carlo(
-        jax.random.fold_in(jax.random.PRNGKey(0), 1), 8, EkfParams.from_std(sc.q, sc.s), sc,
+        jax.random.fold_in(jax.random.PRNGKey(0), 1),
+        8,
+        EkfParams.from_std(sc.q, sc.s),
+        sc,
         default_config(sc, linearization="fej"),
     )
     avg = np.asarray(mc.nees).mean(0)
@@ -98,7 +104,12 @@ def test_groups_pad_and_cover_every_key():
 
 def test_ekf_utias(tmp_path, data_file, bar_log):
     data_file("ekf", "utias_mrclam", "MRCLAM_Dataset1")
-    assert main(["ekf", "--dataset", "utias", "--robot", "1", "--t-end", "400", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            ["ekf", "--dataset", "utias", "--robot", "1", "--t-end", "400", "--out", str(tmp_path)]
+        )
+        == 0
+    )
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["ate_m"] < s["odometry_ate_m"]
     assert {"ate_m", "odometry_ate_m", "steps", "landmarks"} <= set(s)

@@ -50,7 +50,9 @@ def test_equal_where_the_linearisation_points_coincide(sim):
     assert int(a[0].n) > 20
     np.testing.assert_allclose(b[0].P, a[0].P, rtol=0, atol=1e-12)
     np.testing.assert_allclose(b[0].x, a[0].x, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(b[0].first, a[0].x[3:].reshape(-1, 2) * a[0].mask[:, None], atol=1e-12)
+    np.testing.assert_allclose(
+        b[0].first, a[0].x[3:].reshape(-1, 2) * a[0].mask[:, None], atol=1e-12
+    )
     # with re-observations they differ (the test above is not vacuous)
     a, b = _run(sim, STD_ALL), _run(sim, FEJ_ALL)
     assert np.abs(np.asarray(b[1].pose_cov) - np.asarray(a[1].pose_cov)).max() > 1e-6

@@ -25,7 +25,9 @@ def sim():
 def _run(sim, cfg, params=PARAMS, dtype=jnp.float64):
     st0 = init_state(jnp.asarray(SC.start, dtype), cfg.capacity)
     meas = Measurements(jnp.asarray(sim.z, dtype), jnp.asarray(sim.ids), jnp.asarray(sim.mask))
-    return run(st0, jnp.asarray(sim.controls, dtype), meas, params, cfg, jnp.asarray(sim.truth, dtype))
+    return run(
+        st0, jnp.asarray(sim.controls, dtype), meas, params, cfg, jnp.asarray(sim.truth, dtype)
+    )
 
 
 @pytest.mark.parametrize(
@@ -36,13 +38,26 @@ def _run(sim, cfg, params=PARAMS, dtype=jnp.float64):
         EkfConfig(capacity=36, association="indexed", init="one", joseph=True, block=2),
         EkfConfig(capacity=36, association="known", init="all", joseph=False, block=5),
     ],
-    ids=["indexed-one-joseph", "known-all-classic", "indexed-one-joseph-block2", "known-all-classic-block5"],
+    ids=[
+        "indexed-one-joseph",
+        "known-all-classic",
+        "indexed-one-joseph-block2",
+        "known-all-classic-block5",
+    ],
 )
 def test_equals_numpy_course_filter(sim, cfg):
     st, info = _run(sim, cfg)
     ref = run_ekf(
-        np.asarray(SC.start), sim.controls, sim.z, sim.mask, np.asarray(PARAMS.Q), np.asarray(PARAMS.S),
-        gate=cfg.gate, init=cfg.init, joseph=cfg.joseph, truth=sim.truth,
+        np.asarray(SC.start),
+        sim.controls,
+        sim.z,
+        sim.mask,
+        np.asarray(PARAMS.Q),
+        np.asarray(PARAMS.S),
+        gate=cfg.gate,
+        init=cfg.init,
+        joseph=cfg.joseph,
+        truth=sim.truth,
     )
     # same slot layout: with every landmark visible from the start, landmark k is added at step k
     # ("one") or all at step 0 in id order ("all"), so slot k holds landmark k in both
@@ -66,7 +81,11 @@ def test_float32_follows_input(sim):
     p32 = EkfParams(PARAMS.Q.astype(jnp.float32), PARAMS.S.astype(jnp.float32))
     st32, info32 = _run(sim, cfg, p32, jnp.float32)
     st64, _ = _run(sim, cfg)
-    assert st32.x.dtype == jnp.float32 and st32.P.dtype == jnp.float32 and info32.nis.dtype == jnp.float32
+    assert (
+        st32.x.dtype == jnp.float32
+        and st32.P.dtype == jnp.float32
+        and info32.nis.dtype == jnp.float32
+    )
     assert np.isfinite(np.asarray(st32.P)).all()
     np.testing.assert_allclose(np.asarray(st32.x), np.asarray(st64.x), atol=5e-3)
 
@@ -125,11 +144,17 @@ def test_outlier_is_gated_out(sim):
 
 def test_unknown_association_nearest_neighbour(sim):
     """Gated nearest neighbour recovers the true association on the cloister (ids unused)."""
-    cfg = EkfConfig(capacity=48, association="nn", init="all", new_landmark_threshold=30.0, sparse_steps=True)
+    cfg = EkfConfig(
+        capacity=48, association="nn", init="all", new_landmark_threshold=30.0, sparse_steps=True
+    )
     st0 = init_state(jnp.asarray(SC.start), 48)
     T = 120
-    meas = Measurements(jnp.asarray(sim.z[:T]), jnp.full((T, 36), -1, jnp.int32), jnp.asarray(sim.mask[:T]))
-    st, info = run(st0, jnp.asarray(sim.controls[:T]), meas, PARAMS, cfg, jnp.asarray(sim.truth[:T]))
+    meas = Measurements(
+        jnp.asarray(sim.z[:T]), jnp.full((T, 36), -1, jnp.int32), jnp.asarray(sim.mask[:T])
+    )
+    st, info = run(
+        st0, jnp.asarray(sim.controls[:T]), meas, PARAMS, cfg, jnp.asarray(sim.truth[:T])
+    )
     assert int(st.n) == 36, "one map landmark per true landmark"
     lm = np.asarray(st.x[3:]).reshape(48, 2)[:36]
     d = np.linalg.norm(lm[:, None] - sim.landmarks[None], axis=-1)
@@ -154,8 +179,12 @@ def test_blocked_update_with_gating_and_gaps_equals_unblocked(sim):
     st0 = init_state(jnp.asarray(SC.start), 36)
     out = {}
     for block in (1, 5):
-        cfg = EkfConfig(capacity=36, association="known", init="all", gate=2.0, block=block, sparse_steps=True)
-        out[block] = run(st0, jnp.asarray(sim.controls[:T]), meas, PARAMS, cfg, jnp.asarray(sim.truth[:T]))
+        cfg = EkfConfig(
+            capacity=36, association="known", init="all", gate=2.0, block=block, sparse_steps=True
+        )
+        out[block] = run(
+            st0, jnp.asarray(sim.controls[:T]), meas, PARAMS, cfg, jnp.asarray(sim.truth[:T])
+        )
     (st1, info1), (st4, info4) = out[1], out[5]
     assert int(np.sum(info1.n_rejected)) > 100, "the gate must reject a share of the updates"
     np.testing.assert_array_equal(np.asarray(info4.n_assoc), np.asarray(info1.n_assoc))
@@ -185,7 +214,9 @@ def test_config_validation(kw, msg):
         EkfConfig(**kw)
 
 
-@pytest.mark.parametrize("q, s", [((0.0, 0.1), (0.1, 0.1)), ((0.1, 0.1), (-1.0, 0.1)), ((np.nan, 0.1), (0.1, 0.1))])
+@pytest.mark.parametrize(
+    "q, s", [((0.0, 0.1), (0.1, 0.1)), ((0.1, 0.1), (-1.0, 0.1)), ((np.nan, 0.1), (0.1, 0.1))]
+)
 def test_noise_validation(q, s):
     with pytest.raises(ConfigError, match="positive"):
         EkfParams.from_std(q, s)

@@ -28,7 +28,9 @@ def data():
     ids = np.concatenate([sim.ids, np.full((T, 1), -1)], 1).astype(np.int32)
     mask = np.concatenate([sim.mask, np.zeros((T, 1), bool)], 1)
     steps = np.arange(0, T, SPURIOUS_EVERY)
-    z[steps, K] = np.stack([rng.uniform(1.0, 4.0, steps.size), rng.uniform(-0.5, 0.5, steps.size)], 1)
+    z[steps, K] = np.stack(
+        [rng.uniform(1.0, 4.0, steps.size), rng.uniform(-0.5, 0.5, steps.size)], 1
+    )
     ids[steps, K] = 1000 + steps
     mask[steps, K] = True
     return sim, Measurements(jnp.asarray(z), jnp.asarray(ids), jnp.asarray(mask))
@@ -64,7 +66,9 @@ def test_spurious_landmarks_are_removed_and_real_ones_stay(data):
     assert np.all(x[sel] == 0.0) and np.all(P[sel] == 0.0) and np.all(P[:, sel] == 0.0)
     # without management the same run keeps the spurious ones until the map is full
     st0, info0 = _run(sim, meas, BASE)
-    assert int(np.sum(np.asarray(st0.ids)[np.asarray(st0.mask)] >= 1000)) == 4  # 36 real + 4 spurious
+    assert (
+        int(np.sum(np.asarray(st0.ids)[np.asarray(st0.mask)] >= 1000)) == 4
+    )  # 36 real + 4 spurious
     assert int(np.asarray(st0.mask).sum()) == BASE.capacity and int(info0.n_overflow.sum()) > 0
 
 
@@ -72,7 +76,9 @@ def test_freed_slots_keep_capacity_for_real_landmarks(data):
     sim, meas = data
     _, info_off = _run(sim, meas, BASE)
     st_on, info_on = _run(sim, meas, MANAGED)
-    assert int(info_off.n_overflow.sum()) > 0  # the spurious ones fill the map and real ones are refused
+    assert (
+        int(info_off.n_overflow.sum()) > 0
+    )  # the spurious ones fill the map and real ones are refused
     mapped = set(np.asarray(st_on.ids)[np.asarray(st_on.mask)].tolist())
     assert set(range(36)) - mapped <= {i for i in range(36) if np.asarray(sim.mask)[:, i].sum() < 2}
 
@@ -80,7 +86,9 @@ def test_freed_slots_keep_capacity_for_real_landmarks(data):
 def test_nothing_removed_means_the_same_filter(data):
     sim, meas = data
     a = _run(sim, meas, BASE)
-    b = _run(sim, meas, dataclasses.replace(MANAGED, min_sightings=1))  # every landmark confirmed at once
+    b = _run(
+        sim, meas, dataclasses.replace(MANAGED, min_sightings=1)
+    )  # every landmark confirmed at once
     np.testing.assert_array_equal(np.asarray(a[0].x), np.asarray(b[0].x))
     np.testing.assert_array_equal(np.asarray(a[0].P), np.asarray(b[0].P))
     assert int(b[1].n_removed.sum()) == 0

@@ -20,12 +20,24 @@ def _long_run(steps: int):
     sc = CloisterScenario(steps=steps, world=(-4.0, 4.0, -4.0, 4.0, 5), max_range=2.5)
     cfg = EkfConfig(capacity=20, association="indexed")
     params = EkfParams.from_std(sc.q, sc.s)
-    sim = jax.jit(lambda k: simulate(k, sc, jnp.float64))(jax.random.PRNGKey(0))  # x64: tests/conftest.py
+    sim = jax.jit(lambda k: simulate(k, sc, jnp.float64))(
+        jax.random.PRNGKey(0)
+    )  # x64: tests/conftest.py
     st, info = jax.jit(lambda s, c, m: run(s, c, m, params, cfg))(
-        init_state(jnp.asarray(sc.start, jnp.float64), 20), sim.controls, Measurements(sim.z, sim.ids, sim.mask)
+        init_state(jnp.asarray(sc.start, jnp.float64), 20),
+        sim.controls,
+        Measurements(sim.z, sim.ids, sim.mask),
     )
     lm, covs, mask = (np.asarray(a) for a in landmark_estimates(st))
-    return np.asarray(st.P), np.asarray(info.nll), lm, covs, mask, np.asarray(sim.landmarks), np.asarray(st.ids)
+    return (
+        np.asarray(st.P),
+        np.asarray(info.nll),
+        lm,
+        covs,
+        mask,
+        np.asarray(sim.landmarks),
+        np.asarray(st.ids),
+    )
 
 
 def _check(steps: int):

@@ -44,8 +44,12 @@ def test_observation_jacobians_vs_fd_and_course(pose):
     assert abs(np.sin(h[1] - y[1])) < 1e-12
     np.testing.assert_allclose(Hr, Y_r, atol=1e-12)
     np.testing.assert_allclose(Hl, Y_p, atol=1e-12)
-    np.testing.assert_allclose(Hr, _fd(lambda p: range_bearing(jnp.asarray(p), jnp.asarray(lm)), pose), atol=1e-7)
-    np.testing.assert_allclose(Hl, _fd(lambda q: range_bearing(jnp.asarray(pose), jnp.asarray(q)), lm), atol=1e-7)
+    np.testing.assert_allclose(
+        Hr, _fd(lambda p: range_bearing(jnp.asarray(p), jnp.asarray(lm)), pose), atol=1e-7
+    )
+    np.testing.assert_allclose(
+        Hl, _fd(lambda q: range_bearing(jnp.asarray(pose), jnp.asarray(q)), lm), atol=1e-7
+    )
 
 
 @pytest.mark.parametrize("pose", POSES)
@@ -75,14 +79,23 @@ def test_odometry_motion_jacobians_vs_course(pose):
     [
         (unicycle_motion, np.array([0.5, 0.3, 0.1])),
         (unicycle_motion, np.array([0.5, 0.0, 0.1])),
-        (functools.partial(ackermann_motion, geom=AckermannGeometry()), np.array([3.0, 0.2, 0.025])),
+        (
+            functools.partial(ackermann_motion, geom=AckermannGeometry()),
+            np.array([3.0, 0.2, 0.025]),
+        ),
     ],
 )
 def test_dt_models_jacobians_vs_fd(f, u):
     pose = POSES[0]
     _, F, G = motion_jacobians(f, jnp.asarray(pose), jnp.asarray(u), jnp.zeros(2))
-    np.testing.assert_allclose(F, _fd(lambda p: f(jnp.asarray(p), jnp.asarray(u), jnp.zeros(2)), pose), atol=1e-7)
-    np.testing.assert_allclose(G, _fd(lambda n: f(jnp.asarray(pose), jnp.asarray(u), jnp.asarray(n)), np.zeros(2)), atol=1e-7)
+    np.testing.assert_allclose(
+        F, _fd(lambda p: f(jnp.asarray(p), jnp.asarray(u), jnp.zeros(2)), pose), atol=1e-7
+    )
+    np.testing.assert_allclose(
+        G,
+        _fd(lambda n: f(jnp.asarray(pose), jnp.asarray(u), jnp.asarray(n)), np.zeros(2)),
+        atol=1e-7,
+    )
 
 
 def test_unicycle_exact_on_a_straight_line_and_close_on_an_arc():

@@ -126,7 +126,9 @@ def test_record_bad_port(tmp_path, capsys):
     assert "cannot open" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()  # nothing recorded: no folder
     # --out is a folder: the former FILE.npz form is refused, naming the new one
-    assert main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r.npz")]) == 2
+    assert (
+        main(["lidar", "record", "--port", "/nonexistent", "--out", str(tmp_path / "r.npz")]) == 2
+    )
     assert "--out takes a folder" in capsys.readouterr().err
 
 
@@ -256,9 +258,23 @@ def test_record_ctrl_c_in_a_subprocess_keeps_the_scans(tmp_path):
         rec = tmp_path / "scans.npz"
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
         proc = subprocess.Popen(
-            [sys.executable, "-m", "jaxslam.cli.main", "lidar", "record", "--port", e.port,
-             "--scans", "1000", "--out", str(tmp_path)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+            [
+                sys.executable,
+                "-m",
+                "jaxslam.cli.main",
+                "lidar",
+                "record",
+                "--port",
+                e.port,
+                "--scans",
+                "1000",
+                "--out",
+                str(tmp_path),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
         )
         deadline = time.monotonic() + 120
         while e.log.packets < 3 * 360 and time.monotonic() < deadline and proc.poll() is None:

@@ -34,9 +34,9 @@ def _random_map(seed: int) -> np.ndarray:
     for _ in range(4):  # a few walls, so that paths turn and back up
         r, c = rng.integers(2, H - 2), rng.integers(2, W - 2)
         if rng.random() < 0.5:
-            data[r, max(0, c - 10): c + 10] = OCCUPIED
+            data[r, max(0, c - 10) : c + 10] = OCCUPIED
         else:
-            data[max(0, r - 8): r + 8, c] = OCCUPIED
+            data[max(0, r - 8) : r + 8, c] = OCCUPIED
     return data
 
 
@@ -50,17 +50,20 @@ def _scipy_graph(traversable: np.ndarray, res: float, diagonal: float = math.sqr
         for dc in (-1, 0, 1):
             if not (dr or dc):
                 continue
-            a = traversable[max(0, -dr): h - max(0, dr), max(0, -dc): w - max(0, dc)]
-            b = traversable[max(0, dr): h - max(0, -dr) or None, max(0, dc): w - max(0, -dc) or None]
-            ia = index[max(0, -dr): h - max(0, dr), max(0, -dc): w - max(0, dc)]
-            ib = index[max(0, dr): h - max(0, -dr) or None, max(0, dc): w - max(0, -dc) or None]
+            a = traversable[max(0, -dr) : h - max(0, dr), max(0, -dc) : w - max(0, dc)]
+            b = traversable[
+                max(0, dr) : h - max(0, -dr) or None, max(0, dc) : w - max(0, -dc) or None
+            ]
+            ia = index[max(0, -dr) : h - max(0, dr), max(0, -dc) : w - max(0, dc)]
+            ib = index[max(0, dr) : h - max(0, -dr) or None, max(0, dc) : w - max(0, -dc) or None]
             both = a & b
             rows.append(ia[both])
             cols.append(ib[both])
             weights.append(np.full(both.sum(), res * (diagonal if dr and dc else 1.0)))
     n = int(traversable.sum())
-    graph = coo_matrix((np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))),
-                       shape=(n, n)).tocsr()
+    graph = coo_matrix(
+        (np.concatenate(weights), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n)
+    ).tocsr()
     return graph, index
 
 
@@ -111,7 +114,9 @@ def test_wavefront_on_a_serpentine_needs_many_iterations_and_stays_exact():
     f = distance_fields(grid.traversable, goals, jnp.float64(RES))
     assert bool(np.all(f.converged)) and int(np.min(f.sweeps)) >= 16
     for k in range(len(goals)):
-        np.testing.assert_allclose(np.asarray(f.distance[k])[grid.traversable], ref[k], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(f.distance[k])[grid.traversable], ref[k], rtol=0, atol=1e-9
+        )
 
 
 def test_astar_and_dijkstra_equal_scipy(maps):
@@ -162,8 +167,11 @@ def test_path_stays_out_of_the_inflated_obstacle():
     start, goal = (1.05, 1.25), (2.85, 1.25)
     p = astar(grid, start, goal)
     assert not np.any(grid.inflated[p.cells[:, 0], p.cells[:, 1]])
-    clearance = np.min(np.linalg.norm(
-        p.points[:, None] - (np.argwhere(data == OCCUPIED)[None, :, ::-1] + 0.5) * RES, axis=2))
+    clearance = np.min(
+        np.linalg.norm(
+            p.points[:, None] - (np.argwhere(data == OCCUPIED)[None, :, ::-1] + 0.5) * RES, axis=2
+        )
+    )
     assert clearance > 0.35
     straight = np.hypot(goal[0] - start[0], goal[1] - start[1])
     assert p.length_m > straight + 0.5  # it had to go round the wall
@@ -275,8 +283,22 @@ def test_cli_plan_writes_path_plot_and_summary(tmp_path):
     data[0, :] = UNKNOWN
     write_map(tmp_path / "map", data, RES, (1.0, -2.0, 0.0))
     out = tmp_path / "out"
-    rc = main(["plan", str(tmp_path / "map.yaml"), "--start", "2.05", "-0.75", "--goal", "3.85",
-               "-0.75", "--radius", "0.3", "--out", str(out)])
+    rc = main(
+        [
+            "plan",
+            str(tmp_path / "map.yaml"),
+            "--start",
+            "2.05",
+            "-0.75",
+            "--goal",
+            "3.85",
+            "-0.75",
+            "--radius",
+            "0.3",
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0
     summary = json.loads((out / "summary.json").read_text())
     for key in ("command", "version", "inputs", "outputs", "time_s", "length_m", "cells_expanded"):
@@ -285,7 +307,9 @@ def test_cli_plan_writes_path_plot_and_summary(tmp_path):
         rows = list(csv.reader(fh))
     assert rows[0] == ["x", "y"]
     pts = np.asarray(rows[1:], float)
-    assert np.allclose(pts[0], (2.05, -0.75), atol=RES) and np.allclose(pts[-1], (3.85, -0.75), atol=RES)
+    assert np.allclose(pts[0], (2.05, -0.75), atol=RES) and np.allclose(
+        pts[-1], (3.85, -0.75), atol=RES
+    )
     assert abs(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum() - summary["length_m"]) < 1e-4
     assert summary["length_m"] > 1.8 + 0.5  # round the wall
     assert (out / "plan.png").stat().st_size > 10_000
@@ -294,12 +318,31 @@ def test_cli_plan_writes_path_plot_and_summary(tmp_path):
 
     from jaxslam.cli import plan as cli_plan
 
-    args = argparse.Namespace(map=str(tmp_path / "nope.yaml"), start=[0, 0], goal=[1, 1], radius=0.2,
-                              allow_unknown=False, method="astar", out=str(tmp_path / "o2"))
+    args = argparse.Namespace(
+        map=str(tmp_path / "nope.yaml"),
+        start=[0, 0],
+        goal=[1, 1],
+        radius=0.2,
+        allow_unknown=False,
+        method="astar",
+        out=str(tmp_path / "o2"),
+    )
     with pytest.raises(DataNotFoundError):
         cli_plan.run(args)
-    rc = main(["plan", str(tmp_path / "map.yaml"), "--start", "0", "0", "--goal", "3.85", "-0.75",
-               "--out", str(tmp_path / "o3")])
+    rc = main(
+        [
+            "plan",
+            str(tmp_path / "map.yaml"),
+            "--start",
+            "0",
+            "0",
+            "--goal",
+            "3.85",
+            "-0.75",
+            "--out",
+            str(tmp_path / "o3"),
+        ]
+    )
     assert rc == 2  # start outside the map: a PlanningError reported as an error line
 
 
@@ -340,7 +383,7 @@ def test_route_keeps_straight_legs_and_plans_around_walls():
         plan_route(grid, start, [[1.2, 0.6], [1.65, 0.6]])  # on the wall
     assert e.value.reason == "goal_blocked"
     closed = data.copy()
-    closed[H - 6:, 16] = OCCUPIED
+    closed[H - 6 :, 16] = OCCUPIED
     with pytest.raises(PlanningError, match="route waypoint 0") as e:
         plan_route(planning_grid(closed, 0.15, resolution=RES), start, [[2.6, 0.5]])
     assert e.value.reason == "unreachable"

@@ -21,7 +21,9 @@ R = 4
 def sims():
     """Four runs; a third of the measurements dropped, differently in every run, so that the
     batch's runs differ in which updates and initialisations they make."""
-    s = jax.tree.map(np.asarray, jax.vmap(lambda k: simulate(k, SC))(jax.random.split(jax.random.PRNGKey(11), R)))
+    s = jax.tree.map(
+        np.asarray, jax.vmap(lambda k: simulate(k, SC))(jax.random.split(jax.random.PRNGKey(11), R))
+    )
     drop = np.random.default_rng(0).random(s.mask.shape) < 1 / 3
     return s._replace(mask=s.mask & ~drop)
 
@@ -32,7 +34,9 @@ def _ours(sims, cfg):
     def one(c, z, ids, m, tr):
         return run(st0, c, Measurements(z, ids, m), PARAMS, cfg, tr)
 
-    return jax.vmap(one)(*(jnp.asarray(a) for a in (sims.controls, sims.z, sims.ids, sims.mask, sims.truth)))
+    return jax.vmap(one)(
+        *(jnp.asarray(a) for a in (sims.controls, sims.z, sims.ids, sims.mask, sims.truth))
+    )
 
 
 @pytest.mark.parametrize(
@@ -46,17 +50,28 @@ def _ours(sims, cfg):
 def test_batched_numpy_equals_loop_and_ours(sims, cfg):
     Q, S = np.asarray(PARAMS.Q), np.asarray(PARAMS.S)
     kw = dict(gate=cfg.gate, init=cfg.init, joseph=cfg.joseph)
-    b = run_ekf_batched(np.asarray(SC.start), sims.controls, sims.z, sims.mask, Q, S, truth=sims.truth, **kw)
+    b = run_ekf_batched(
+        np.asarray(SC.start), sims.controls, sims.z, sims.mask, Q, S, truth=sims.truth, **kw
+    )
     st, info = _ours(sims, cfg)
     # the gate is tight, so the runs reject different updates: the batch's masks matter
     rejected = np.asarray(info.n_rejected).sum(axis=1)
     assert rejected.min() > 10 and len(set(rejected.tolist())) > 1
     for r in range(R):
         loop = run_ekf(
-            np.asarray(SC.start), sims.controls[r], sims.z[r], sims.mask[r], Q, S, truth=sims.truth[r], **kw
+            np.asarray(SC.start),
+            sims.controls[r],
+            sims.z[r],
+            sims.mask[r],
+            Q,
+            S,
+            truth=sims.truth[r],
+            **kw,
         )
         for key in ("x", "P", "nis"):
-            np.testing.assert_allclose(b[key][r], loop[key], rtol=0, atol=1e-9, err_msg=f"run {r} {key}")
+            np.testing.assert_allclose(
+                b[key][r], loop[key], rtol=0, atol=1e-9, err_msg=f"run {r} {key}"
+            )
         for key in ("n_assoc", "n_new", "mapped"):
             np.testing.assert_array_equal(b[key][r], loop[key], err_msg=f"run {r} {key}")
         np.testing.assert_array_equal(np.isnan(b["nees"][r]), np.isnan(loop["nees"]))
@@ -70,7 +85,10 @@ def test_batched_numpy_equals_loop_and_ours(sims, cfg):
         ref_i = np.concatenate([[0, 1, 2], (3 + 2 * ids[r][slots][:, None] + np.arange(2)).ravel()])
         np.testing.assert_allclose(np.asarray(st.x[r])[ours_i], b["x"][r][ref_i], rtol=0, atol=1e-9)
         np.testing.assert_allclose(
-            np.asarray(st.P[r])[np.ix_(ours_i, ours_i)], b["P"][r][np.ix_(ref_i, ref_i)], rtol=0, atol=1e-9
+            np.asarray(st.P[r])[np.ix_(ours_i, ours_i)],
+            b["P"][r][np.ix_(ref_i, ref_i)],
+            rtol=0,
+            atol=1e-9,
         )
     np.testing.assert_array_equal(np.asarray(info.n_assoc), b["n_assoc"])
     np.testing.assert_allclose(np.asarray(info.nis), b["nis"], rtol=1e-9, atol=1e-9)

@@ -10,7 +10,9 @@ from jaxslam.pipelines.ekf_datasets import align_2d, ate_rmse, run_utias, run_vi
 
 
 def _rmse_against(r, truth_index):
-    return float(np.sqrt(np.mean(np.sum((r.landmark_estimates - r.landmark_truth[truth_index]) ** 2, -1))))
+    return float(
+        np.sqrt(np.mean(np.sum((r.landmark_estimates - r.landmark_truth[truth_index]) ** 2, -1)))
+    )
 
 
 # measured: ATE 0.36 / 1.03 m; assigned landmark RMSE 0.281 / 1.566 m (labelled 2.22 / 2.67 m)
@@ -64,7 +66,9 @@ def test_chunked_run_equals_one_scan(data_file):
 
     d = load_utias(data_file("ekf", "utias_mrclam", "MRCLAM_Dataset1"), 1)
     seq = utias_sequence(d, max_obs=8, t_end=300.0)
-    cfg = EkfConfig(capacity=15, motion="unicycle", association="known", init="all", sparse_steps=True)
+    cfg = EkfConfig(
+        capacity=15, motion="unicycle", association="known", init="all", sparse_steps=True
+    )
     p = EkfParams.from_std((0.2, 0.4), (0.2, 0.1))
     st0 = init_state(seq.initial_pose, 15)
     meas = Measurements(seq.z, seq.ids.astype(np.int32), seq.mask)

@@ -67,7 +67,9 @@ def test_monte_carlo_equals_single_runs(mc_true):
 
     keys = jax.random.split(jax.random.PRNGKey(2024), RUNS)
     st, info, _ = run_simulated(keys[7], EkfParams.from_std(SC.q, SC.s), SC)
-    np.testing.assert_allclose(np.asarray(mc_true.nis[7]), np.asarray(info.nis), rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(mc_true.nis[7]), np.asarray(info.nis), rtol=1e-9, atol=1e-9
+    )
 
 
 def test_sharded_monte_carlo_matches_unsharded():
@@ -85,46 +87,57 @@ def test_sharded_monte_carlo_matches_unsharded():
         mesh = Mesh(np.array(jax.devices()), ("runs",))
         a = monte_carlo(jax.random.PRNGKey(0), 8, p, sc, batch_size=2, mesh=mesh)
         b = monte_carlo(jax.random.PRNGKey(0), 8, p, sc, batch_size=2)
-        monte_carlo(jax.random.PRNGKey(1), 8, p, sc, batch_size=2, mesh=mesh)  # a second call: no new compilation
-        import jax.numpy as jnp
-        from jaxslam.pipelines.ekf_slam import _sharded_mc, default_config
-        compiled = _sharded_mc(mesh, "runs", sc, default_config(sc), 2, jnp.float64)._cache_size()
+        from jaxslam.diagnostics import CompileCounter
+        with CompileCounter() as c:  # a second call: no new compilation
+            monte_carlo(jax.random.PRNGKey(1), 8, p, sc, batch_size=2, mesh=mesh)
+        compiled = c.count
         shards = len(a.nees.sharding.device_set)
         print(json.dumps({"shards": shards, "compiled": compiled,
                           "nees": float(np.nanmax(np.abs(np.asarray(a.nees) - np.asarray(b.nees)))),
                           "rmse": float(np.max(np.abs(np.asarray(a.landmark_rmse) - np.asarray(b.landmark_rmse))))}))
         """
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    env = dict(
+        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
+    )
     assert out.returncode == 0, out.stderr[-3000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
     assert res["shards"] == 4
-    assert res["compiled"] == 1, "every call with the same mesh must reuse one compilation"
+    assert res["compiled"] == 0, "every call with the same mesh must reuse one compilation"
     assert res["nees"] < 1e-9 and res["rmse"] < 1e-12
 
 
 def test_streams_give_the_same_runs():
-    """Two concurrent streams (unequal parts: 5 runs, one padded) and a traced call (one stream)
-    give the numbers of a single stream, run for run."""
+    """Two concurrent streams (unequal parts: 3 runs, one padded) and a traced call (one stream)
+    give the numbers of a single stream, run for run.
+
+    3 runs in chunks of 2: the two streams and the two callback groups are both parts of 2 keys
+    (the last padded), so they run one program (the second is a persistent-cache hit)."""
     sc = CloisterScenario(steps=25)
     p = EkfParams.from_std(sc.q, sc.s)
     key = jax.random.PRNGKey(3)
-    one = monte_carlo(key, 5, p, sc, batch_size=2, streams=1)
-    two = monte_carlo(key, 5, p, sc, batch_size=2, streams=2)
-    traced = jax.jit(lambda k: monte_carlo(k, 5, p, sc, batch_size=2, streams=2).nis)(key)
+    one = monte_carlo(key, 3, p, sc, batch_size=2, streams=1)
+    two = monte_carlo(key, 3, p, sc, batch_size=2, streams=2)
+    traced = jax.jit(lambda k: monte_carlo(k, 3, p, sc, batch_size=2, streams=2).nis)(key)
     reports = []
-    grouped = monte_carlo(key, 5, p, sc, batch_size=2, streams=2, callback=lambda d, n: reports.append((d, n)))
-    assert two.nees.shape == (5, 25)
-    for a, b, c in zip(jax.tree.leaves(one), jax.tree.leaves(two), jax.tree.leaves(grouped), strict=True):
+    grouped = monte_carlo(
+        key, 3, p, sc, batch_size=2, streams=2, callback=lambda d, n: reports.append((d, n))
+    )
+    assert two.nees.shape == (3, 25)
+    for a, b, c in zip(
+        jax.tree.leaves(one), jax.tree.leaves(two), jax.tree.leaves(grouped), strict=True
+    ):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(np.asarray(c), np.asarray(a), rtol=1e-12, atol=1e-12)
-    # compiled first, then three groups of 2 (the last padded): every run counted once, in order
-    assert reports[0] == (0, 5) and [d for d, _ in reports[1:]] == sorted(d for d, _ in reports[1:])
-    assert len(reports) == 4 and reports[-1] == (5, 5)
+    # compiled first, then two groups of 2 (the last padded): every run counted once, in order
+    assert reports[0] == (0, 3) and [d for d, _ in reports[1:]] == sorted(d for d, _ in reports[1:])
+    assert len(reports) == 3 and reports[-1] == (3, 3)
     np.testing.assert_allclose(np.asarray(traced), np.asarray(one.nis), rtol=1e-12, atol=1e-12)
     # the runs differ from one another (a part returned twice would not)
-    assert len({float(v) for v in np.asarray(two.landmark_rmse)}) == 5
+    assert len({float(v) for v in np.asarray(two.landmark_rmse)}) == 3
 
 
 def test_mesh_validation():
@@ -134,13 +147,17 @@ def test_mesh_validation():
 
     mesh = Mesh(np.array(jax.devices()[:1]), ("runs",))
     with pytest.raises(ConfigError, match="axis"):
-        monte_carlo(jax.random.PRNGKey(0), 2, EkfParams.from_std(SC.q, SC.s), SC, mesh=mesh, axis="x")
+        monte_carlo(
+            jax.random.PRNGKey(0), 2, EkfParams.from_std(SC.q, SC.s), SC, mesh=mesh, axis="x"
+        )
     with pytest.raises(ConfigError, match="n_runs"):
         monte_carlo(jax.random.PRNGKey(0), 0, EkfParams.from_std(SC.q, SC.s), SC)
     with pytest.raises(ConfigError, match="streams"):
         monte_carlo(jax.random.PRNGKey(0), 2, EkfParams.from_std(SC.q, SC.s), SC, streams=0)
     with pytest.raises(ConfigError, match="streams"):
-        monte_carlo(jax.random.PRNGKey(0), 2, EkfParams.from_std(SC.q, SC.s), SC, mesh=mesh, streams=2)
+        monte_carlo(
+            jax.random.PRNGKey(0), 2, EkfParams.from_std(SC.q, SC.s), SC, mesh=mesh, streams=2
+        )
 
 
 TUNE_SC = CloisterScenario(steps=100)
@@ -162,7 +179,9 @@ def test_nll_gradient_matches_finite_differences(tune_sims):
 
     g = np.asarray(jax.grad(f)(th))
     eps = 1e-5
-    fd = np.array([(float(f(th.at[i].add(eps))) - float(f(th.at[i].add(-eps)))) / (2 * eps) for i in range(4)])
+    fd = np.array(
+        [(float(f(th.at[i].add(eps))) - float(f(th.at[i].add(-eps)))) / (2 * eps) for i in range(4)]
+    )
     np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-6)
     assert np.all(np.abs(g) > 1e-3)
 

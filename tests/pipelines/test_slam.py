@@ -65,7 +65,15 @@ def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctr
     assert contract_problems(tmp_path, "slam") == []
     s = json.loads((tmp_path / "summary.json").read_text())
     assert sorted(o["path"] for o in s["outputs"]) == sorted(
-        ["trajectory.tum", "trajectory.csv", "graph.g2o", "map.pgm", "map.yaml", "map.png", "loops.png"]
+        [
+            "trajectory.tum",
+            "trajectory.csv",
+            "graph.g2o",
+            "map.pgm",
+            "map.yaml",
+            "map.png",
+            "loops.png",
+        ]
     )
     assert s["interrupted"] is True and s["scans"] == done < PREFIX
     rows = np.loadtxt(tmp_path / "trajectory.csv", delimiter=",", skiprows=1)

@@ -40,9 +40,26 @@ def live_run(world, tmp_path_factory):
     # under the first scan request (which would stall the stream past the driver's timeout)
     jax.config.update("jax_enable_x64", True)
     scene = LiveWorld(world, start=START, route=ROUTE, people=1, seed=4)
-    emu = RPLidarEmulator(seed=5, realtime=True, speed=SPEED, scene=scene, truth_path=tmp / "truth.csv")
-    args = ["slam", "--port", None, "--scans", str(SCANS), "--initial-pose", *map(str, START),
-            "--motor", "pwm", "--timeout", "10", "--truth", str(tmp / "truth.csv"), "--out", str(tmp / "out")]
+    emu = RPLidarEmulator(
+        seed=5, realtime=True, speed=SPEED, scene=scene, truth_path=tmp / "truth.csv"
+    )
+    args = [
+        "slam",
+        "--port",
+        None,
+        "--scans",
+        str(SCANS),
+        "--initial-pose",
+        *map(str, START),
+        "--motor",
+        "pwm",
+        "--timeout",
+        "10",
+        "--truth",
+        str(tmp / "truth.csv"),
+        "--out",
+        str(tmp / "out"),
+    ]
     with emu:
         args[2] = emu.port
         assert main(args) == 0
@@ -53,7 +70,11 @@ def live_run(world, tmp_path_factory):
 
 def test_live_map_agrees_with_the_world(live_run, world):
     tmp, s = live_run
-    assert s["scans_received"] == SCANS and s["scans_processed"] == SCANS and s["stop_reason"] == "scans"
+    assert (
+        s["scans_received"] == SCANS
+        and s["scans_processed"] == SCANS
+        and s["stop_reason"] == "scans"
+    )
     assert s["interrupted"] is False and s["scans_dropped_unprocessed"] == 0
     truth = read_truth(tmp / "truth.csv")
     assert len(truth) >= SCANS and np.allclose(truth[0, 2:], START, atol=1e-6)
@@ -62,8 +83,10 @@ def test_live_map_agrees_with_the_world(live_run, world):
     occ, outside = map_on_world_grid(m, world)
     seen = seen_world_cells(world, truth[s["keyframe_scans"], 2:5])
     iou = occupied_iou(occ, seen, outside)
-    print(f"live SLAM: IoU {iou:.3f}, ATE {s['ate_world_m']:.4f} m, lag mean {s['lag_mean_s']:.3f} s "
-          f"max {s['lag_max_s']:.3f} s")
+    print(
+        f"live SLAM: IoU {iou:.3f}, ATE {s['ate_world_m']:.4f} m, lag mean {s['lag_mean_s']:.3f} s "
+        f"max {s['lag_max_s']:.3f} s"
+    )
     assert seen.sum() > 300 and occ.sum() > 300
     assert iou >= IOU_MIN
     # the metric can fail: the same map three cells off (a frame error) is far below the bound
@@ -76,7 +99,15 @@ def test_live_map_agrees_with_the_world(live_run, world):
         assert (tmp / "out" / f).stat().st_size > 0
 
 
-OUTPUTS = ("trajectory.tum", "trajectory.csv", "graph.g2o", "map.pgm", "map.yaml", "map.png", "loops.png")
+OUTPUTS = (
+    "trajectory.tum",
+    "trajectory.csv",
+    "graph.g2o",
+    "map.pgm",
+    "map.yaml",
+    "map.png",
+    "loops.png",
+)
 
 
 def _short_run(world, tmp, faults=None, initial_pose=True):
@@ -95,11 +126,15 @@ def _short_run(world, tmp, faults=None, initial_pose=True):
     rows = np.loadtxt(tmp / "trajectory.csv", delimiter=",", skiprows=1)
     assert rows.shape == (s["scans_processed"], 5) and np.all(np.isfinite(rows))
     # the first scan sits at the initial pose, or at the origin of the map frame without one
-    np.testing.assert_allclose(rows[0, 2:], START if initial_pose else (0.0, 0.0, 0.0), atol=2e-6)  # %.6f
+    np.testing.assert_allclose(
+        rows[0, 2:], START if initial_pose else (0.0, 0.0, 0.0), atol=2e-6
+    )  # %.6f
     return s
 
 
-def test_live_stops_on_ctrl_c_and_at_the_end_of_the_stream(live_run, world, tmp_path, ctrl_c_at_update):
+def test_live_stops_on_ctrl_c_and_at_the_end_of_the_stream(
+    live_run, world, tmp_path, ctrl_c_at_update
+):
     """Ctrl-C in the middle (no --scans): stops after the scan being processed, every output
     written, marked interrupted; the emulator's port closing mid-stream (a disconnect, and no
     --initial-pose: the map frame is the first scan's): the run ends there with what it has."""
@@ -110,7 +145,9 @@ def test_live_stops_on_ctrl_c_and_at_the_end_of_the_stream(live_run, world, tmp_
     assert s["scans_dropped_unprocessed"] == s["scans_received"] - 12
     from jaxslam.io.rplidar_emulator import Faults
 
-    s = _short_run(world, tmp_path / "e", faults=Faults(disconnect_after=1800 * 15 + 900), initial_pose=False)
+    s = _short_run(
+        world, tmp_path / "e", faults=Faults(disconnect_after=1800 * 15 + 900), initial_pose=False
+    )
     assert s["interrupted"] is False and s["stop_reason"] == "end_of_stream"
     assert s["stream_error"] and 10 <= s["scans_processed"] <= 16
 
@@ -122,7 +159,9 @@ def test_bin_scan_keeps_the_nearest_valid_sample():
     pts, mask, r = bin_scan(ang, rng, 360)
     assert mask.sum() == 2 and mask[350] and mask[270]
     assert r[350] == 3.0  # 9.9 deg is nearer the bin centre (10 deg) than 10.2
-    np.testing.assert_allclose(pts[350], 3.0 * np.array([np.cos(np.deg2rad(-9.9)), np.sin(np.deg2rad(-9.9))]))
+    np.testing.assert_allclose(
+        pts[350], 3.0 * np.array([np.cos(np.deg2rad(-9.9)), np.sin(np.deg2rad(-9.9))])
+    )
     np.testing.assert_allclose(pts[270], [0.0, -1.0], atol=1e-12)
     assert r[0] == 0.0 and not mask[0] and not mask[180]
 

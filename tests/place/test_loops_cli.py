@@ -37,14 +37,18 @@ def test_loops_scancontext(tmp_path, data_file):
     assert summ["pairs_evaluated"] >= len(rows)
     assert (out / "pr.png").stat().st_size > 1000 and (out / "loops.png").exists()
     # the PR figures, recomputed by hand from loops.csv and the log's corrected poses
-    xy = read_carmen(data_file("lidar", "carmen2d", "aces-corrected.log.gz"), max_scans=300).poses[:, :2]
+    xy = read_carmen(data_file("lidar", "carmen2d", "aces-corrected.log.gz"), max_scans=300).poses[
+        :, :2
+    ]
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1)
     revisit = np.array([np.any(d[i, : max(i - 30, 0)] < 2.0) for i in range(300)])
     correct = d[q, m] < 2.0
     order = np.argsort(s, kind="stable")  # most similar first
     hits = np.cumsum(correct[order])
     precision, recall = hits / np.arange(1, len(q) + 1), hits / revisit.sum()
-    f1 = np.max(np.where(hits > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-300), 0))
+    f1 = np.max(
+        np.where(hits > 0, 2 * precision * recall / np.maximum(precision + recall, 1e-300), 0)
+    )
     assert summ["queries_with_revisit"] == revisit.sum()
     assert summ["f1_max"] == pytest.approx(f1, abs=1e-4)
     d0 = recall[precision == 1].max() if np.any(precision == 1) else 0.0

@@ -10,6 +10,7 @@ import pytest
 
 from benchmarks.baselines import scancontext_numpy as ref
 from benchmarks.baselines import scancontext_vectorized as vec
+from jaxslam.diagnostics import CompileCounter
 from jaxslam.errors import ConfigError
 from jaxslam.io.carmen import read_carmen, scans_to_points
 from jaxslam.place import scancontext as sc
@@ -215,9 +216,9 @@ def test_float32_follows_and_no_retrace(intel):
     cfg = sc.ScanContextConfig.for_2d(20.0, exclude_recent=10, num_candidates=4)
     r = sc.retrieve(D, cfg)
     assert r.distance.dtype == jnp.float32 and r.yaw.dtype == jnp.float32
-    n0 = sc._retrieve._cache_size()
-    sc.retrieve(D * 1.01, cfg)
-    assert sc._retrieve._cache_size() == n0
+    with CompileCounter() as c:
+        sc.retrieve(D * 1.01, cfg)
+    assert c.count == 0
     D64 = sc.descriptors(jnp.asarray(pts[:64]), jnp.asarray(mask[:64]), CFG2)
     np.testing.assert_allclose(np.asarray(D), np.asarray(D64), atol=1e-5)
 

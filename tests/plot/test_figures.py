@@ -40,7 +40,11 @@ def _series(ax, style=True):
         if lab and not lab.startswith("_"):
             line = hasattr(a, "get_xydata")
             col = a.get_color() if line else a.get_facecolor()
-            col = np.asarray(col).reshape(-1, 4)[0] if np.ndim(col) and np.size(col) >= 4 else to_rgba(col)
+            col = (
+                np.asarray(col).reshape(-1, 4)[0]
+                if np.ndim(col) and np.size(col) >= 4
+                else to_rgba(col)
+            )
             look = tuple(np.round(col, 3).tolist())
             if style:
                 look += (a.get_linestyle(), str(a.get_marker())) if line else ("points",)
@@ -89,11 +93,17 @@ def test_registration_and_posegraph_figures(tmp_path, figures):
     from jaxslam.plot.registration import plot_overlay, plot_trajectory
 
     tgt = RNG.uniform(-80, 80, (3000, 3))
-    plot_overlay(tgt, tgt + [0.4, 0.2, 0.0], tgt + [0.01, 0.0, 0.0], tmp_path / "o.png", title="ICP")
+    plot_overlay(
+        tgt, tgt + [0.4, 0.2, 0.0], tgt + [0.01, 0.0, 0.0], tmp_path / "o.png", title="ICP"
+    )
     ref = np.cumsum(RNG.normal(size=(40, 2)), 0)
-    plot_trajectory(ref + RNG.normal(0, 0.1, ref.shape), tmp_path / "t.png", ref, title="freiburg-079")
+    plot_trajectory(
+        ref + RNG.normal(0, 0.1, ref.shape), tmp_path / "t.png", ref, title="freiburg-079"
+    )
     before = np.column_stack([np.cumsum(RNG.normal(size=(60, 2)), 0), np.zeros(60)])
-    plot_before_after(before, before * 0.9, np.arange(59), np.arange(1, 60), path=tmp_path / "p.png", title="pgo")
+    plot_before_after(
+        before, before * 0.9, np.arange(59), np.arange(1, 60), path=tmp_path / "p.png", title="pgo"
+    )
     o, t, p = figures
     for f in figures:
         check(f)
@@ -117,7 +127,9 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
     from jaxslam.plot.tracking import plot_metrics, plot_tracks
 
     xy = np.cumsum(RNG.normal(size=(100, 2)), 0)
-    fig = plot_loops(xy, np.arange(50, 60), np.arange(0, 10), np.ones(10, bool), correct=np.arange(10) % 3 > 0)
+    fig = plot_loops(
+        xy, np.arange(50, 60), np.arange(0, 10), np.ones(10, bool), correct=np.arange(10) % 3 > 0
+    )
     save(fig, tmp_path / "loops.png")
     r = np.linspace(0, 1, 20)
     fig, (a, b) = plt.subplots(1, 2)
@@ -135,8 +147,17 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
     a = np.linspace(0, 2 * np.pi, 360, endpoint=False)
     arrays = {"angle_rad": np.tile(a, (3, 1)), "range_m": np.full((3, 360), 2.0),
               "quality": np.full((3, 360), 47), "count": np.array([360, 360, 360])}  # fmt: skip
-    plot_scans(arrays, tmp_path / "s.png", title="jaxslam lidar record: 3 revolutions from /dev/pts/7, express mode, 5.5 Hz")
-    plot_world(np.array([[[0, 0], [4, 0]], [[4, 0], [4, 3]]], float), (1.0, 1.0, 0.0), arrays, tmp_path / "w.png")
+    plot_scans(
+        arrays,
+        tmp_path / "s.png",
+        title="jaxslam lidar record: 3 revolutions from /dev/pts/7, express mode, 5.5 Hz",
+    )
+    plot_world(
+        np.array([[[0, 0], [4, 0]], [[4, 0], [4, 3]]], float),
+        (1.0, 1.0, 0.0),
+        arrays,
+        tmp_path / "w.png",
+    )
     d = np.full((40, 60), FREE, np.int8)
     d[[0, -1], :] = OCCUPIED
     plot_grid_world(OccupancyMap(d, 0.1, (0.0, 0.0, 0.0)), tmp_path / "g.png", route=np.array([[1.0, 1.0], [3.0, 2.0]]),
@@ -145,7 +166,11 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
     for f in figures:
         check(f)
     loops = figures[0].axes[0]
-    assert {lab.split(" (")[0] for lab, _ in _series(loops)} == {"trajectory", "true loops", "false loops"}
+    assert {lab.split(" (")[0] for lab, _ in _series(loops)} == {
+        "trajectory",
+        "true loops",
+        "false loops",
+    }
     # the long record title is wrapped onto lines short enough for its axes
     title = figures[4].axes[0].get_title()
     assert "\n" in title and max(len(x) for x in title.split("\n")) <= 60

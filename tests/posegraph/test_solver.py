@@ -16,6 +16,7 @@ import jaxlie
 import numpy as np
 import pytest
 
+from jaxslam.diagnostics import CompileCounter
 from jaxslam.errors import ConfigError, ConvergenceError
 from jaxslam.io.g2o import load_posegraph, read_g2o
 from jaxslam.posegraph import (
@@ -25,7 +26,6 @@ from jaxslam.posegraph import (
     from_arrays,
     optimize,
     poses_to_array,
-    solve_jit,
 )
 from jaxslam.posegraph import factors as F
 from jaxslam.posegraph.gtsam_backend import gtsam_error, to_gtsam
@@ -137,10 +137,10 @@ def test_one_compile_per_capacity(data_file):
     g1, _ = load_posegraph(data_file("posegraph", "gtsam", "pose2example.txt"), capacity=SMALL)
     g2, _ = load_posegraph(data_file("posegraph", "gtsam", "noisyToyGraph.txt"), capacity=SMALL)
     optimize(g1)
-    n0 = solve_jit._cache_size()
-    optimize(g2)
-    optimize(g1)
-    assert solve_jit._cache_size() == n0
+    with CompileCounter() as c:
+        optimize(g2)
+        optimize(g1)
+    assert c.count == 0
 
 
 def test_gauss_newton_and_dpgo_intel_failure(data_file):
@@ -238,12 +238,21 @@ def test_analytic_jacobians_match_finite_differences(dim):
         Zk = jax.tree_util.tree_map(lambda a, k=k: a[k], Z)
         r, J = analytic(Xi, Xj, Zk, U[k])
         fd = np.stack(
-            [(f(h * e, Xi, Xj, Zk, U[k]) - f(-h * e, Xi, Xj, Zk, U[k])) / (2 * h) for e in np.eye(2 * d)], axis=-1
+            [
+                (f(h * e, Xi, Xj, Zk, U[k]) - f(-h * e, Xi, Xj, Zk, U[k])) / (2 * h)
+                for e in np.eye(2 * d)
+            ],
+            axis=-1,
         )
         np.testing.assert_allclose(np.asarray(J), fd, rtol=1e-6, atol=1e-6)
-        np.testing.assert_allclose(np.asarray(J), np.asarray(jac(jnp.zeros(2 * d), Xi, Xj, Zk, U[k])), atol=1e-9)
+        np.testing.assert_allclose(
+            np.asarray(J), np.asarray(jac(jnp.zeros(2 * d), Xi, Xj, Zk, U[k])), atol=1e-9
+        )
         rp, Jp = prior_analytic(Xi, Zk, U[k])
-        fdp = np.stack([(fp(h * e, Xi, Zk, U[k]) - fp(-h * e, Xi, Zk, U[k])) / (2 * h) for e in np.eye(d)], axis=-1)
+        fdp = np.stack(
+            [(fp(h * e, Xi, Zk, U[k]) - fp(-h * e, Xi, Zk, U[k])) / (2 * h) for e in np.eye(d)],
+            axis=-1,
+        )
         np.testing.assert_allclose(np.asarray(Jp), fdp, rtol=1e-6, atol=1e-6)
 
 

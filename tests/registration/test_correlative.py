@@ -22,7 +22,9 @@ CFG = CorrelativeConfig(grid_size=320, linear_window=0.3, angular_window=np.radi
 @jax.jit
 def _match(world, wmask, center, pts, mask, prior):
     zero = jnp.zeros((), world.dtype)  # pure matching: no motion prior
-    prm = CorrelativeParams.default(world.dtype)._replace(prior_translation=zero, prior_rotation=zero)
+    prm = CorrelativeParams.default(world.dtype)._replace(
+        prior_translation=zero, prior_rotation=zero
+    )
     grid = likelihood_grid(world, wmask, center, prm, CFG)
     return correlative_match(grid, pts, mask, prior, prm, CFG)
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from jaxslam.diagnostics import CompileCounter
 from jaxslam.errors import ConfigError
 from jaxslam.registration import (
     BruteForce,
@@ -82,8 +83,9 @@ def test_3d_recovers_known_transform(icp3, method):
     assert _pose_err(r.transform, T3) < 1e-8
     assert float(r.fitness) == 1.0 and float(r.rmse) < 1e-8
     # a second call with new values of the same shape does not recompile
-    icp3[method](src + 1e-3, ones, tgt, ones)
-    assert icp3[method]._cache_size() == 1
+    with CompileCounter() as c:
+        icp3[method](src + 1e-3, ones, tgt, ones)
+    assert c.count == 0
 
 
 def test_fitness_rmse_and_information(icp3):
@@ -218,23 +220,33 @@ def test_staged_batch_equals_per_pair_and_plain_vmap():
     srcs = np.stack([np.asarray(T.inverse().apply(jnp.asarray(tgt))) for T in Ts])
     srcs = srcs + rng.normal(0, 0.03, srcs.shape)
     B = len(Ts)
-    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], max_iterations=12, translation_eps=1e-8, rotation_eps=1e-8)
+    cfg = scan_config(
+        N2, ANG[0], ANG[1] - ANG[0], max_iterations=12, translation_eps=1e-8, rotation_eps=1e-8
+    )
     mask = np.ones((B, N2), bool)
     tg = np.broadcast_to(tgt, srcs.shape)
 
     def batch(stages):
-        return jax.jit(lambda s, t: icp_batch(Cloud(s, mask), Cloud(t, mask), None, cfg, stages=stages))(srcs, tg)
+        return jax.jit(
+            lambda s, t: icp_batch(Cloud(s, mask), Cloud(t, mask), None, cfg, stages=stages)
+        )(srcs, tg)
 
     staged = batch(((0.25, 1.0), (0.5, 0.25), (0.75, 0.5), (1.0, 0.25)))
     plain = batch(None)
     its = np.asarray(staged.iterations)
     assert len(set(its.tolist())) >= 4 and its.max() == 12, its  # measured [4 4 4 5 12 6 5 7]
-    for a, b in zip(jax.tree_util.tree_leaves(staged), jax.tree_util.tree_leaves(plain), strict=True):
+    for a, b in zip(
+        jax.tree_util.tree_leaves(staged), jax.tree_util.tree_leaves(plain), strict=True
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     one = jax.jit(lambda s, t: icp(Cloud(s, mask[0]), Cloud(t, mask[0]), None, cfg))
     for k in range(B):
         r1 = one(srcs[k], tgt)
-        np.testing.assert_allclose(np.asarray(staged.transform.parameters()[k]), np.asarray(r1.transform.parameters()), atol=1e-12)
+        np.testing.assert_allclose(
+            np.asarray(staged.transform.parameters()[k]),
+            np.asarray(r1.transform.parameters()),
+            atol=1e-12,
+        )
         assert int(staged.iterations[k]) == int(r1.iterations)
         assert bool(staged.converged[k]) == bool(r1.converged)
     with pytest.raises(ConfigError):
@@ -259,11 +271,20 @@ def test_fused_band_normal_equations_equal_numpy():
     src = np.asarray(T2.inverse().apply(jnp.asarray(tgt))) + rng.normal(0, 0.01, tgt.shape)
     mask = np.ones(N2, bool)
     mask[20:26] = False
-    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], max_correspondence_distance=0.3, kernel="cauchy", kernel_scale=0.05)
+    cfg = scan_config(
+        N2,
+        ANG[0],
+        ANG[1] - ANG[0],
+        max_correspondence_distance=0.3,
+        kernel="cauchy",
+        kernel_scale=0.05,
+    )
     tg = prepare_target(Cloud(jnp.asarray(tgt), jnp.asarray(mask)), cfg)
     assert isinstance(tg, PreparedTarget)
     params = _default_params(cfg, jnp.float64)
-    sums_at = jax.jit(lambda s, T: _band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1])
+    sums_at = jax.jit(
+        lambda s, T: _band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1]
+    )
     match = jax.jit(lambda p: band_match(tg.index, p, jnp.asarray(mask), cfg.search))
     for T in (jaxlie.SE2.identity(), jaxlie.SE2.from_xy_theta(0.1, -0.03, 0.02)):
         sums = sums_at(jnp.asarray(src), T)  # one compilation for both poses
@@ -371,7 +392,9 @@ def test_2d_gicp_recovers_known_transform():
     tgt = jnp.asarray(_scan())
     src = T2.inverse().apply(tgt)
     ones = jnp.ones(N2, bool)
-    r = jax.jit(lambda s: icp(Cloud(s, ones), Cloud(tgt, ones), None, _cfg("gicp", normal_k=5)))(src)
+    r = jax.jit(lambda s: icp(Cloud(s, ones), Cloud(tgt, ones), None, _cfg("gicp", normal_k=5)))(
+        src
+    )
     assert bool(r.converged) and _pose_err(r.transform, T2) < 1e-8
 
 

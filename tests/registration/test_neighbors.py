@@ -64,7 +64,11 @@ def _clumpy(d, seed):
     """Dense clusters (buckets overflow), a uniform part and far outliers (nothing near them)."""
     rng = np.random.default_rng(seed)
     return np.concatenate(
-        [rng.uniform(-5, 5, (1200, d)), rng.normal(0, 0.25, (800, d)), rng.uniform(-16, 16, (40, d))]
+        [
+            rng.uniform(-5, 5, (1200, d)),
+            rng.normal(0, 0.25, (800, d)),
+            rng.uniform(-16, 16, (40, d)),
+        ]
     )
 
 
@@ -87,7 +91,9 @@ def test_exact_voxel_hash_equals_kdtree_at_any_distance(d, block, cap):
     j, d2 = jax.jit(lambda i, x, m: nearest(i, x, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
     np.testing.assert_array_equal(np.asarray(j)[qmask], valid[jj[qmask, 0]])
     np.testing.assert_allclose(np.sqrt(np.asarray(d2))[qmask], dd[qmask, 0], rtol=1e-12)
-    nb, ok = jax.jit(lambda i, x, m: k_nearest(i, x, 12, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
+    nb, ok = jax.jit(lambda i, x, m: k_nearest(i, x, 12, s, m))(
+        idx, jnp.asarray(q), jnp.asarray(qmask)
+    )
     nb, ok = np.asarray(nb), np.asarray(ok)
     assert ok[qmask].all()
     got = np.sqrt(np.sum((tgt[nb] - q[:, None]) ** 2, -1))
@@ -112,7 +118,9 @@ def test_voxel_hash_exact_within_radius_equals_kdtree(d, block, cap, radius):
     tmask = np.ones(len(tgt), bool)
     tmask[::7] = False
     rng = np.random.default_rng(4)
-    q = np.concatenate([rng.uniform(-7, 7, (500, d)), rng.uniform(-80, 80, (60, d)), tgt[:100] + 0.3])
+    q = np.concatenate(
+        [rng.uniform(-7, 7, (500, d)), rng.uniform(-80, 80, (60, d)), tgt[:100] + 0.3]
+    )
     qmask = np.ones(len(q), bool)
     qmask[::5] = False
     s = VoxelHash(cell_size=0.4, capacity=cap, block=block, exact=True, radius=radius)
@@ -126,7 +134,9 @@ def test_voxel_hash_exact_within_radius_equals_kdtree(d, block, cap, radius):
     np.testing.assert_array_equal(j[near], valid[jj[near, 0]])
     np.testing.assert_allclose(dist[near], dd[near, 0], rtol=1e-12)
     assert np.all(dist[qmask & ~near] > radius)
-    nb, ok = jax.jit(lambda i, x, m: k_nearest(i, x, 12, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
+    nb, ok = jax.jit(lambda i, x, m: k_nearest(i, x, 12, s, m))(
+        idx, jnp.asarray(q), jnp.asarray(qmask)
+    )
     nb, ok = np.asarray(nb), np.asarray(ok)
     got = np.where(ok, np.sqrt(np.sum((tgt[nb] - q[:, None]) ** 2, -1)), np.inf)
     inside = qmask[:, None] & (dd <= radius)
@@ -160,10 +170,16 @@ def test_kdtree_search_equals_sklearn_under_jit_and_vmap():
     nb, ok = jax.jit(lambda i, x: k_nearest(i, x, 12, s))(idx, jnp.asarray(q))
     assert np.asarray(ok).all()
     np.testing.assert_array_equal(np.asarray(nb), valid[jj])
-    idx2 = jax.vmap(lambda t: build_index(t, jnp.asarray(tmask), s))(jnp.asarray(np.stack([tgt, tgt * 0.9])))
+    idx2 = jax.vmap(lambda t: build_index(t, jnp.asarray(tmask), s))(
+        jnp.asarray(np.stack([tgt, tgt * 0.9]))
+    )
     jb, _ = jax.vmap(lambda i: nearest(i, jnp.asarray(q), s))(idx2)
     np.testing.assert_array_equal(np.asarray(jb[0]), valid[jj[:, 0]])
-    j1 = NearestNeighbors(n_neighbors=1, algorithm="brute").fit(tgt[valid] * 0.9).kneighbors(q)[1][:, 0]
+    j1 = (
+        NearestNeighbors(n_neighbors=1, algorithm="brute")
+        .fit(tgt[valid] * 0.9)
+        .kneighbors(q)[1][:, 0]
+    )
     np.testing.assert_array_equal(np.asarray(jb[1]), valid[j1])
 
 
@@ -282,15 +298,19 @@ def test_segmented_band_follows_parallax_and_carries_fields():
     for seg in (0, 15):
         s = ScanWindow(ang[0], inc, half_width=4, band=True, segment_beams=seg)
         idx = build_index(jnp.asarray(tgt), jnp.asarray(mask), s)
-        j, d2, pts, (nrm, flg) = jax.jit(lambda qq, s=s, idx=idx: band_match(
-            idx, qq, jnp.ones(n, bool), s, (jnp.asarray(normals), jnp.asarray(flags))
-        ))(jnp.asarray(q))
+        j, d2, pts, (nrm, flg) = jax.jit(
+            lambda qq, s=s, idx=idx: band_match(
+                idx, qq, jnp.ones(n, bool), s, (jnp.asarray(normals), jnp.asarray(flags))
+            )
+        )(jnp.asarray(q))
         j, d2 = np.asarray(j), np.asarray(d2)
         found = np.isfinite(d2)
         np.testing.assert_array_equal(np.asarray(pts)[found], tgt[j[found]])
         np.testing.assert_array_equal(np.asarray(nrm)[found], normals[j[found]])
         np.testing.assert_array_equal(np.asarray(flg)[found], flags[j[found]])
-        np.testing.assert_allclose(d2[found], np.sum((tgt[j[found]] - q[found]) ** 2, -1), rtol=1e-12)
+        np.testing.assert_allclose(
+            d2[found], np.sum((tgt[j[found]] - q[found]) ** 2, -1), rtol=1e-12
+        )
         assert np.all(mask[j[found]])
         agree[seg] = np.mean(found & (j == j_ref))
     assert agree[15] > 0.85, agree  # measured 0.91 (misses: the segments that straddle the step)

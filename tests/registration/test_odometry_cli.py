@@ -47,7 +47,9 @@ def test_kitti_folder_odometry_and_times(data_file, tmp_path, capsys):
     assert main(["odometry", str(seq / "velodyne"), "--out", str(out)]) == 0
     # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "odometry")
     assert contract_problems(out, "odometry") == []
-    closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam odometry: ")]
+    closing = [
+        ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam odometry: ")
+    ]
     assert len(closing) == 1 and closing[0].startswith(
         f"jaxslam odometry: wrote 2 files to {out} (trajectory.tum, trajectory.png); 2 scans"
     )
@@ -83,7 +85,12 @@ def test_kitti_times_errors(data_file, tmp_path, capsys):
     assert "reach frame 94" in capsys.readouterr().err
     log = tmp_path / "x.log"
     log.write_text("")
-    assert main(["odometry", str(log), "--times", str(seq / "times.txt"), "--out", str(tmp_path / "o")]) == 2
+    assert (
+        main(
+            ["odometry", str(log), "--times", str(seq / "times.txt"), "--out", str(tmp_path / "o")]
+        )
+        == 2
+    )
     assert "ConfigError" in capsys.readouterr().err
     bad = tmp_path / "times.txt"
     bad.write_text("0.0\n0.1 2\n")

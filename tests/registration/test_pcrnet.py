@@ -231,7 +231,18 @@ def test_train_cli_ctrl_c_saves_the_weights_reached(tmp_path, ctrl_c_at_update):
     from jaxslam.cli.main import main
 
     ctrl_c_at_update(3)
-    argv = ["pcrnet", "train", "--width", "tiny", "--steps", "200", "--points", "32", "--out", str(tmp_path)]
+    argv = [
+        "pcrnet",
+        "train",
+        "--width",
+        "tiny",
+        "--steps",
+        "200",
+        "--points",
+        "32",
+        "--out",
+        str(tmp_path),
+    ]
     assert main(argv) == 0
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["interrupted"] is True and s["steps"] == 3

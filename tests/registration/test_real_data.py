@@ -118,7 +118,9 @@ def test_small_gicp_pair_cli_gicp_reproduces_the_reference(data_file, tmp_path):
     et, er = _err(T, Tref)
     Tsg = _small_gicp(read_ply(src_f).points, read_ply(tgt_f).points, "GICP", voxel=0.1)
     d_t, d_r = _err(T, Tsg)
-    print(f"small_gicp pair, gicp 0.1 m: ours {et * 100:.3f} cm {er:.4f} deg; vs small_gicp GICP {d_t * 100:.4f} cm {d_r:.4f} deg")
+    print(
+        f"small_gicp pair, gicp 0.1 m: ours {et * 100:.3f} cm {er:.4f} deg; vs small_gicp GICP {d_t * 100:.4f} cm {d_r:.4f} deg"
+    )
     assert s["converged"]
     assert et <= 0.01 and er <= 0.1
     assert d_t <= 1e-3 and d_r <= 0.01
@@ -132,7 +134,9 @@ def test_kitti_94_95_cli_gicp_equals_small_gicp(data_file, tmp_path):
     et, er = _err(T, gt)
     Tsg = _small_gicp(read_kitti_bin(f95).points, read_kitti_bin(f94).points, "GICP")
     d_t, d_r = _err(T, Tsg)
-    print(f"KITTI 94->95 gicp: ours {et * 100:.2f} cm {er:.4f} deg; vs small_gicp GICP {d_t * 100:.4f} cm {d_r:.4f} deg")
+    print(
+        f"KITTI 94->95 gicp: ours {et * 100:.2f} cm {er:.4f} deg; vs small_gicp GICP {d_t * 100:.4f} cm {d_r:.4f} deg"
+    )
     assert s["converged"]
     assert et <= 0.02 and er <= 0.05
     assert d_t <= 1e-3 and d_r <= 0.01
@@ -149,7 +153,10 @@ def test_kitti_gicp_library_equals_small_gicp_float64(data_file):
     from jaxslam.registration import icp, lidar_config, prepare_target, voxel_downsample
 
     f94, f95, gt = _kitti_pair(data_file)
-    ds = [voxel_downsample(jnp.asarray(read_kitti_bin(f).points), None, 0.25, 24576) for f in (f94, f95)]
+    ds = [
+        voxel_downsample(jnp.asarray(read_kitti_bin(f).points), None, 0.25, 24576)
+        for f in (f94, f95)
+    ]
     (tp, tm), (sp, sm) = ((np.asarray(d.points), np.asarray(d.mask)) for d in ds)
     assert tp.dtype == np.float64
     T = small_gicp.PointCloud(tp[tm])
@@ -157,14 +164,29 @@ def test_kitti_gicp_library_equals_small_gicp_float64(data_file):
     tree = small_gicp.KdTree(T)
     small_gicp.estimate_covariances(T, tree, num_neighbors=10)
     small_gicp.estimate_covariances(S, num_neighbors=10)
-    Tsg = np.asarray(small_gicp.align(T, S, tree, registration_type="GICP", max_correspondence_distance=1.0).T_target_source)
-    cfg = lidar_config(0.25, "gicp", 1.0, max_iterations=20, translation_eps=1e-3, rotation_eps=float(np.radians(0.1)))
+    Tsg = np.asarray(
+        small_gicp.align(
+            T, S, tree, registration_type="GICP", max_correspondence_distance=1.0
+        ).T_target_source
+    )
+    cfg = lidar_config(
+        0.25,
+        "gicp",
+        1.0,
+        max_iterations=20,
+        translation_eps=1e-3,
+        rotation_eps=float(np.radians(0.1)),
+    )
     tg = prepare_target(Cloud(jnp.asarray(tp), jnp.asarray(tm)), cfg)
-    r = jax.jit(lambda s, m, t: icp(Cloud(s, m), t, None, cfg))(jnp.asarray(sp), jnp.asarray(sm), tg)
+    r = jax.jit(lambda s, m, t: icp(Cloud(s, m), t, None, cfg))(
+        jnp.asarray(sp), jnp.asarray(sm), tg
+    )
     Tours = np.asarray(r.transform.as_matrix())
     d_t, d_r = _err(Tours, Tsg)
     et, er = _err(Tours, gt)
-    print(f"KITTI gicp library: vs small_gicp {d_t:.2e} m {d_r:.2e} deg; vs GT {et * 100:.2f} cm {er:.4f} deg")
+    print(
+        f"KITTI gicp library: vs small_gicp {d_t:.2e} m {d_r:.2e} deg; vs GT {et * 100:.2f} cm {er:.4f} deg"
+    )
     assert bool(r.converged)
     assert d_t <= 1e-5 and d_r <= 1e-4
     assert et <= 0.02 and er <= 0.05

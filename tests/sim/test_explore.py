@@ -44,7 +44,9 @@ def test_exploration_covers_the_world_and_stops(world, explored):
     lab, _ = ndimage.label(free)
     c = np.floor(scene.start[:2] / world.resolution).astype(int)
     room = lab == lab[c[1], c[0]]
-    border = ndimage.binary_dilation(room, np.ones((3, 3), bool)) & (np.asarray(world.data) == OCCUPIED)
+    border = ndimage.binary_dilation(room, np.ones((3, 3), bool)) & (
+        np.asarray(world.data) == OCCUPIED
+    )
     hit = seen_world_cells(world, poses[::5], min_hits=1)
     assert (hit & border).sum() / border.sum() > 0.9
     # a robot that stood still sees much less: the bound above can fail

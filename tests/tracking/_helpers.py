@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import jax
 import numpy as np
+
+from jaxslam.sim.tracking import simulate_measurements
+
+# compiled once per configuration: eager dispatch of the simulator's vmapped ops (Poisson draws,
+# argsort) costs about twice its compilation
+simulate = jax.jit(simulate_measurements, static_argnames="config")
 
 
 def run_steps(step, params, config, Z, Zmask, n=None):

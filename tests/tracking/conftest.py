@@ -17,13 +17,15 @@ if str(ROOT) not in sys.path:
 @pytest.fixture(scope="session")
 def vo_ma():
     """Vo & Ma model (float64), truth, one simulated run, and the jitted point step."""
-    from jaxslam.sim.tracking import MeasurementConfig, simulate_measurements, vo_ma_truth
+    from jaxslam.sim.tracking import MeasurementConfig, vo_ma_truth
     from jaxslam.tracking import PHDConfig, gmphd
+
+    from ._helpers import simulate
 
     params = gmphd.vo_ma_params(dtype=jnp.float64)
     truth, alive = vo_ma_truth(100, jnp.float64)
     mcfg = MeasurementConfig(max_measurements=80)
-    sc = simulate_measurements(jax.random.PRNGKey(1), truth, alive, params, mcfg)
+    sc = simulate(jax.random.PRNGKey(1), truth, alive, params, config=mcfg)
     step = jax.jit(gmphd.step, static_argnames="config")
     return dict(
         params=params,

@@ -16,14 +16,13 @@ from jaxslam.sim.tracking import (
     MeasurementConfig,
     laser_params,
     simulate_laser,
-    simulate_measurements,
     vo_ma_truth,
 )
 from jaxslam.tracking import ETPHDConfig, GaussianMixture, PartitionConfig, etphd, gmphd
 from jaxslam.tracking.etphd import occlusion_pd, update_terms
 from jaxslam.tracking.evaluate import evaluate_run
 
-from ._helpers import run_steps
+from ._helpers import run_steps, simulate
 
 SMALL = ETPHDConfig(
     max_components=30,
@@ -96,14 +95,14 @@ def extended_mc():
     mcfg = MeasurementConfig(max_measurements=80, extended=True, max_per_target=20)
 
     def one(key):
-        sc = simulate_measurements(key, truth, alive, p, mcfg)
+        sc = simulate(key, truth, alive, p, config=mcfg)
         _, info = etphd.run(p, sc.Z, sc.Zmask, SMALL)
         s = evaluate_run(info, truth, alive, 1.0, 100.0)
-        return s, info.partition_overflow, info.loglik
+        return s, info.partition_overflow, info.loglik, sc
 
     keys = jax.random.split(jax.random.PRNGKey(11), 4)
-    score, over, ll = jax.jit(jax.vmap(one))(keys)
-    sc0 = simulate_measurements(keys[0], truth, alive, p, mcfg)
+    score, over, ll, scs = jax.jit(jax.vmap(one))(keys)
+    sc0 = jax.tree.map(lambda a: a[0], scs)  # the measurements run 0 filtered
     return dict(p=p, truth=truth, alive=alive, score=score, over=over, sc0=sc0, ll=ll)
 
 
@@ -173,7 +172,8 @@ def test_occlusion_pd_geometry():
         jnp.broadcast_to(jnp.eye(4), (4, 4, 4)),
         jnp.ones(4, bool),
     )
-    pd = occlusion_pd(mix, jnp.asarray(0.9), (0.0, 0.0), 0.25, 0.5, 0.02)
+    occ = jax.jit(occlusion_pd, static_argnums=(2,))  # both calls share one compilation
+    pd = occ(mix, jnp.asarray(0.9), (0.0, 0.0), 0.25, 0.5, 0.02)
     # 0: nearest, visible; 1: straight behind 0 -> hidden; 2: off to the side -> visible;
     # 3: light (w < 0.5) and at the same range as 0 -> not an occluder, not occluded
     np.testing.assert_allclose(np.asarray(pd), [0.9, 0.02, 0.9, 0.9], rtol=1e-6)
@@ -182,7 +182,7 @@ def test_occlusion_pd_geometry():
     h1 = np.arctan(0.25 / 6.0)
     th = h0  # component 1 centred on the edge of occluder 0's interval
     m2 = means.at[1].set(jnp.asarray([6 * np.sin(th), 6 * np.cos(th), 0, 0]))
-    pd2 = occlusion_pd(mix._replace(means=m2), jnp.asarray(0.9), (0.0, 0.0), 0.25, 0.5, 0.02)
+    pd2 = occ(mix._replace(means=m2), jnp.asarray(0.9), (0.0, 0.0), 0.25, 0.5, 0.02)
     np.testing.assert_allclose(float(pd2[1]), 0.9 * 0.5, rtol=1e-4)
     assert h1 < h0
 
@@ -194,7 +194,7 @@ def test_gradient_finite_differences_and_optax_tunes_gamma():
     T = 15
     truth, alive = vo_ma_truth(T, jnp.float64)
     mcfg = MeasurementConfig(max_measurements=48, extended=True, max_per_target=20)
-    sc = simulate_measurements(jax.random.PRNGKey(4), truth, alive, p, mcfg)
+    sc = simulate(jax.random.PRNGKey(4), truth, alive, p, config=mcfg)
     cfg = ETPHDConfig(
         max_components=20,
         merge_capacity=64,

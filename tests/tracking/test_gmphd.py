@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from benchmarks.baselines.gmphd_numpy import NumpyGMPHD
+from jaxslam.diagnostics import CompileCounter
 from jaxslam.errors import ConfigError
 from jaxslam.tracking import GaussianMixture, PHDConfig, evaluate_run, extract_states
 from jaxslam.tracking.mixture import merge_cap
@@ -61,9 +62,9 @@ def test_equals_numpy_reference_step_by_step(vo_ma, use_spawn):
             np.asarray(infos[k].estimates)[np.asarray(infos[k].estimate_mask)], est, rtol=1e-9
         )
     # no recompilation for new values of the same shapes
-    n_cache = step._cache_size()
-    step(mixes[-1], sc.Z[40] + 1.0, sc.Zmask[40], p, config=cfg)
-    assert step._cache_size() == n_cache
+    with CompileCounter() as c:
+        step(mixes[-1], sc.Z[40] + 1.0, sc.Zmask[40], p, config=cfg)
+    assert c.count == 0
 
 
 def _same_estimates(E, F, tol=1e-6):
@@ -388,7 +389,9 @@ def test_gate_drops_detection_terms_beyond_it(vo_ma):
     S = np.asarray(p.H @ P @ p.H.T + p.R)  # 200 m^2 per axis
     Z = jnp.asarray([[10.0, -5.0], [60.0, 40.0]])  # Mahalanobis 0.79 and 5.10
     cfg = PHDConfig(gate=5.0, prune_threshold=0.0, merge_threshold=0.0, max_merged_weight=1.0)
-    update = jax.jit(gmphd.update, static_argnums=4)  # compiled: eager dispatch of its loops is slow
+    update = jax.jit(
+        gmphd.update, static_argnums=4
+    )  # compiled: eager dispatch of its loops is slow
     post, loglik, _, _ = update(mix, Z, jnp.asarray([True, True]), p, cfg)
     kappa = float(p.clutter_rate / p.clutter_area)
     pd = float(p.p_detect)

@@ -63,7 +63,10 @@ def save_checkpoint(
             arrays[f"{part}/{i}/weight"] = np.asarray(layer.weight)
             arrays[f"{part}/{i}/bias"] = np.asarray(layer.bias)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a bare name
+    with (
+        atomic_path(path) as tmp,
+        open(tmp, "wb") as f,
+    ):  # a file object: np.savez would append ".npz" to a bare name
         np.savez(f, **arrays)
     return path
 

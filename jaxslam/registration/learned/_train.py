@@ -244,6 +244,10 @@ def train(
                 eval_errs.append(float(held_out_error(params)))
             break
     return TrainResult(
-        params, losses[:done], np.asarray(eval_steps), np.asarray(eval_errs), time.perf_counter() - t0,
+        params,
+        losses[:done],
+        np.asarray(eval_steps),
+        np.asarray(eval_errs),
+        time.perf_counter() - t0,
         interrupted,
     )
