@@ -5,8 +5,9 @@
   that the output dtype follows.
 - ``data_file(*parts)`` returns the path of a shared data file, skipping with a clear reason when it
   is absent, or failing when ``JAXSLAM_REQUIRE_DATA=1`` (CI).
-- A persistent compilation cache under ``.jax_cache`` makes repeated local runs faster, and XLA
-  compiles at backend optimisation level 1 (see below).
+- A persistent compilation cache under ``.jax_cache`` makes repeated local runs faster. (XLA's
+  backend optimisation level 1 would compile faster but changes results at rounding level: a
+  pose-graph solve then stops on another code; the tests run at the default level.)
 """
 
 from __future__ import annotations
@@ -14,15 +15,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-# The suite's time is mostly XLA compiling; LLVM's lighter optimisation level compiles faster and
-# gives the same numbers (XLA's CPU code has no fast-math either way). Set before JAX starts its
-# backend; a caller's own level is kept. Subprocesses and notebook kernels inherit it.
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=1"
-    ).strip()
-
-import jax  # noqa: E402
+import jax
 import pytest
 
 jax.config.update("jax_enable_x64", True)

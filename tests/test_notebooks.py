@@ -7,7 +7,9 @@ four longest notebooks ended up in one half, on one worker).
 The kernel inherits ``JAXSLAM_QUICK=1``: each notebook's first code cell reads it and picks smaller
 sizes (fewer Monte Carlo runs, shorter runs); every cell still runs. It also inherits an XLA flag
 that compiles with LLVM optimisation level 1 instead of the default: these notebooks spend most of
-their time compiling, and level 1 compiles markedly faster with about the same run time.
+their time compiling, and level 1 compiles markedly faster with about the same run time. Results
+can differ at rounding level (a borderline pose-graph solve stopped on another code in a unit
+test), so the unit tests run at the default level; the notebooks' checks hold at both.
 """
 
 from __future__ import annotations

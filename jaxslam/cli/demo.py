@@ -56,12 +56,12 @@ def _write_files(out, res) -> list:
     returns their names (and kinds) for summary.json."""
     import numpy as np
 
-    from jaxslam.cli.slam import _write_outputs
+    from jaxslam.cli.slam import write_slam_outputs
     from jaxslam.io.atomic import atomic_path
     from jaxslam.io.mapserver import write_map
     from jaxslam.pipelines.slam_live import live_config
 
-    written = _write_outputs(out, res.slam, live_config())
+    written = write_slam_outputs(out, res.slam, live_config())
     w = res.world
     write_map(out / "world", w.data, w.resolution, w.origin)
     written += [("world.pgm", "map"), ("world.yaml", "map")]

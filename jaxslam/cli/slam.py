@@ -93,7 +93,7 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def _write_outputs(out, res, cfg) -> list:
+def write_slam_outputs(out, res, cfg) -> list:
     """Write the run's files into ``out``; return their names and kinds (for summary.json)."""
     import numpy as np
 
@@ -246,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
         ).run()
     bar.close()
     out = prepare_out(args.out, args)
-    written = _write_outputs(out, res, cfg)
+    written = write_slam_outputs(out, res, cfg)
     write_summary(out, res.summary(), args, outputs=written, note=_note(res))
     return 0
 
@@ -304,7 +304,7 @@ def _run_live(args: argparse.Namespace) -> int:
             truth_error = e
             res.metrics["truth_error"] = str(e)
     out = prepare_out(args.out, args)
-    written = _write_outputs(out, res, cfg)
+    written = write_slam_outputs(out, res, cfg)
     write_summary(out, res.summary(), args, outputs=written, note=_note(res))
     if truth_error is not None:
         raise truth_error

@@ -216,8 +216,9 @@ def test_float32_follows_and_no_retrace(intel):
     cfg = sc.ScanContextConfig.for_2d(20.0, exclude_recent=10, num_candidates=4)
     r = sc.retrieve(D, cfg)
     assert r.distance.dtype == jnp.float32 and r.yaw.dtype == jnp.float32
+    D_new = D * 1.01  # new values (the eager multiply compiles a program of its own: not counted)
     with CompileCounter() as c:
-        sc.retrieve(D * 1.01, cfg)
+        sc.retrieve(D_new, cfg)
     assert c.count == 0
     D64 = sc.descriptors(jnp.asarray(pts[:64]), jnp.asarray(mask[:64]), CFG2)
     np.testing.assert_allclose(np.asarray(D), np.asarray(D64), atol=1e-5)

@@ -62,8 +62,9 @@ def test_equals_numpy_reference_step_by_step(vo_ma, use_spawn):
             np.asarray(infos[k].estimates)[np.asarray(infos[k].estimate_mask)], est, rtol=1e-9
         )
     # no recompilation for new values of the same shapes
+    z_new = sc.Z[40] + 1.0  # new values (an eager add compiles a program of its own: not counted)
     with CompileCounter() as c:
-        step(mixes[-1], sc.Z[40] + 1.0, sc.Zmask[40], p, config=cfg)
+        step(mixes[-1], z_new, sc.Zmask[40], p, config=cfg)
     assert c.count == 0
 
 
