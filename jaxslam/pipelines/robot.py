@@ -181,15 +181,7 @@ def _tracking_background(res, threshold: float = 0.1) -> OccupancyMap:
     """The SLAM map as the people tracker's background: the occupied cells of the map, every
     other observed cell free. Where walkers crossed, hits and misses leave the log-odds near zero
     (unknown in ``map.pgm``); those cells are not background, so a point there is dynamic."""
-    from jaxslam.io.mapserver import OCCUPIED, UNKNOWN
-
-    lo = np.asarray(res.grid.log_odds)
-    seen = np.asarray(res.grid.observed)
-    data = np.full(lo.shape, UNKNOWN, np.int8)
-    data[seen] = FREE
-    data[seen & (lo > threshold)] = OCCUPIED
-    o = np.asarray(res.grid.origin, np.float64)
-    return OccupancyMap(data, float(res.grid.resolution), (float(o[0]), float(o[1]), 0.0))
+    return res.occupancy_map(threshold, observed_free=True)
 
 
 def _visible(

@@ -126,10 +126,12 @@ class SlamResult:
     interrupted: bool = False
     scan_index: np.ndarray | None = None
 
-    def occupancy_map(self, threshold: float = 0.4):
+    def occupancy_map(self, threshold: float = 0.4, observed_free: bool = False):
         """The grid as a trinary :class:`~jaxslam.io.mapserver.OccupancyMap` (what ``map.pgm``
         holds): observed cells with log-odds above ``threshold`` occupied, below ``-threshold``
-        free, the rest unknown. ``None`` without a grid."""
+        free, the rest unknown. With ``observed_free`` every observed cell that is not occupied
+        is free (a tracker's background: cells whose hits and misses cancel are not walls).
+        ``None`` without a grid."""
         if self.grid is None:
             return None
         from jaxslam.io.mapserver import FREE, OCCUPIED, UNKNOWN, OccupancyMap
@@ -137,7 +139,7 @@ class SlamResult:
         lo = np.asarray(self.grid.log_odds)
         seen = np.asarray(self.grid.observed)
         data = np.full(lo.shape, UNKNOWN, np.int8)
-        data[seen & (lo < -threshold)] = FREE
+        data[seen & ((lo < -threshold) | observed_free)] = FREE
         data[seen & (lo > threshold)] = OCCUPIED
         o = np.asarray(self.grid.origin, np.float64)
         return OccupancyMap(data, float(self.grid.resolution), (float(o[0]), float(o[1]), 0.0))
