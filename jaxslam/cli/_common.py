@@ -40,6 +40,8 @@ __all__ = [
     "remove_created_folders",
     "contract_problems",
     "progress",
+    "CountBar",
+    "StageBar",
     "fail",
     "to_jsonable",
     "StopOnInterrupt",
@@ -286,13 +288,81 @@ def peak_rss_mb() -> float | None:
     )  # bytes on macOS, KiB on Linux
 
 
-def progress(iterable=None, *, total=None, desc: str = "", disable: bool | None = None):
+def progress(
+    iterable=None, *, total=None, desc: str = "", disable: bool | None = None, bar_format=None
+):
     """A tqdm progress bar on stderr (disabled when stderr is not a terminal unless forced)."""
     from tqdm.auto import tqdm
 
     return tqdm(
-        iterable, total=total, desc=desc, file=sys.stderr, disable=disable, dynamic_ncols=True
+        iterable,
+        total=total,
+        desc=desc,
+        file=sys.stderr,
+        disable=disable,
+        dynamic_ncols=True,
+        bar_format=bar_format,
     )
+
+
+class CountBar:
+    """A progress bar fed by a pipeline's ``callback(name, done, total)``: the first call for a
+    ``name`` (a filter, a stage) opens its bar in a "compiling" step, a second ``done == 0`` ends
+    that step, later calls move the bar to ``done``. A bar closes when the next name starts or on
+    :meth:`close`."""
+
+    def __init__(self, desc: str) -> None:
+        self.desc = desc
+        self.bar = None
+        self.name = None
+        self.t0 = time.perf_counter()
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        if name != self.name or self.bar is None:
+            self.close()
+            self.name = name
+            self.bar = progress(total=total, desc=f"{self.desc} {name}: compiling")
+            self.t0 = time.perf_counter()
+            return
+        if done == 0:
+            self.bar.set_description(
+                f"{self.desc} {name} (compiled in {time.perf_counter() - self.t0:.1f} s)"
+            )
+            self.bar.refresh()
+            return
+        self.bar.update(done - self.bar.n)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+class StageBar:
+    """A progress bar over a command's named stages (known count): ``bar(stage)`` marks the previous
+    stage done and shows ``stage``; :meth:`close` marks the last one done."""
+
+    def __init__(self, desc: str, stages) -> None:
+        self.desc = desc
+        self.stages = list(stages)
+        self.bar = progress(
+            total=len(self.stages),
+            desc=desc,
+            bar_format="{desc} |{bar:20}| stage {n_fmt}/{total_fmt} [{elapsed}]",
+        )
+        self.started = 0
+
+    def __call__(self, stage: str) -> None:
+        if self.started:
+            self.bar.update(1)
+        self.started += 1
+        self.bar.set_description(f"{self.desc}: {stage}")
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.started and self.bar.n < self.bar.total:
+            self.bar.update(1)
+        self.bar.close()
 
 
 def fail(message: str, code: int = 2) -> int:

@@ -5,9 +5,7 @@ The EKF-SLAM demo of earlier versions is ``jaxslam ekf --dataset sim``.
 
 from __future__ import annotations
 
-import sys
-
-from jaxslam.cli._common import prepare_out, write_summary
+from jaxslam.cli._common import prepare_out, progress, write_summary
 
 
 def register(sub) -> None:
@@ -39,7 +37,18 @@ def run(args) -> int:
         goal=None if args.goal is None else tuple(args.goal),
     )  # fmt: skip
     out = prepare_out(args.out, args)
-    res = run_robot_demo(cfg, progress=lambda s: print(f"demo: {s}", file=sys.stderr, flush=True))
+    bar = progress(total=cfg.scans, desc="demo: world")  # the count: scans through the SLAM
+
+    def stage(name):
+        bar.set_description(
+            f"demo: {name}" + (" (compiling, then scans)" if name == "slam" else "")
+        )
+        bar.refresh()
+
+    try:
+        res = run_robot_demo(cfg, progress=stage, scan_progress=bar.update)
+    finally:
+        bar.close()
     written = _write_files(out, res)
     png = plot_robot_demo(res, out / "demo.png")
     summary = res.summary()

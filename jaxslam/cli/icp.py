@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)  # the CLI is a host program: float64 like small_gicp
     import numpy as np
 
-    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.cli._common import StageBar, prepare_out, write_summary
     from jaxslam.errors import ConfigError
     from jaxslam.io.pointcloud import read_point_cloud
     from jaxslam.plot.registration import plot_overlay
@@ -82,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.voxel > 0 or not args.max_distance > 0:
         raise ConfigError("--voxel and --max-distance must be > 0")
+    bar = StageBar("icp", ["read", "voxelise", "compile", "align", "plot"])
+    bar("read")
     src = read_point_cloud(args.source)
     tgt = read_point_cloud(args.target)
     if len(src) < 3 or len(tgt) < 3:
@@ -96,11 +98,18 @@ def run(args: argparse.Namespace) -> int:
     cfg = lidar_config(args.voxel, args.method, args.max_distance, **over)
     out = prepare_out(args.out, args)
     t0 = time.perf_counter()
+    bar("voxelise")
     sp, sm, ns = _prepare(src.points, args.voxel)
     tp, tm, nt = _prepare(tgt.points, args.voxel)
+    bar("compile")
+    t1 = time.perf_counter()
     f = jax.jit(lambda a, b, c, d: icp(Cloud(a, b), Cloud(c, d), None, cfg))
+    f = f.lower(sp, sm, tp, tm).compile()
+    t2 = time.perf_counter()
+    bar("align")
     res = jax.block_until_ready(f(sp, sm, tp, tm))
-    elapsed = time.perf_counter() - t0
+    t3 = time.perf_counter()
+    bar("plot")
     T = np.asarray(res.transform.as_matrix())
     after = src.points @ T[:3, :3].T + T[:3, 3]
     plot_overlay(
@@ -110,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         out / "overlay.png",
         title=f"ICP {args.method}: source -> target",
     )
+    bar.close()
     write_summary(
         out,
         {
@@ -126,7 +136,9 @@ def run(args: argparse.Namespace) -> int:
             "target_points": len(tgt),
             "source_voxels": ns,
             "target_voxels": nt,
-            "seconds_including_compile": elapsed,
+            "seconds_including_compile": t3 - t0,
+            "compile_s": t2 - t1,
+            "align_s": t3 - t2,
         },
         args,
         outputs=["overlay.png"],

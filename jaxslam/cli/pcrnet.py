@@ -116,9 +116,10 @@ def _real_clouds() -> dict:
 
 
 def run_eval(args: argparse.Namespace) -> int:
+    import sys
     from dataclasses import replace
 
-    from jaxslam.cli._common import prepare_out, require_file, write_summary
+    from jaxslam.cli._common import StageBar, prepare_out, require_file, write_summary
 
     require_file(args.checkpoint, "checkpoint")
     from jaxslam.registration.learned import (
@@ -132,11 +133,14 @@ def run_eval(args: argparse.Namespace) -> int:
 
     _check_positive(pairs=args.pairs, points=args.points)
     trained_here = None
+    bar = StageBar("pcrnet eval", ["load" if args.checkpoint else "train", "evaluate", "plot"])
     if args.checkpoint is not None:
+        bar("load")
         ck = load_checkpoint(args.checkpoint)
         params, model = ck.params, ck.config
         points = int(ck.metadata.get("num_points", 128))
     else:
+        bar("train")
         width = "tiny" if args.quick else "small"
         model = pcrnet_config(width)
         cfg = train_config(width, 100 if args.quick else None)
@@ -145,6 +149,7 @@ def run_eval(args: argparse.Namespace) -> int:
         trained_here = result.summary() | {"width": width}
     points = args.points or points
     count = args.pairs or (32 if args.quick else 256)
+    bar("evaluate")
     evaluation = evaluate_pcrnet(
         params,
         model,
@@ -154,18 +159,22 @@ def run_eval(args: argparse.Namespace) -> int:
         clouds=_real_clouds(),
         cloud_pairs_count=max(8, count // 4),
     )
-    print("\n".join(evaluation.rows()))
     summary = evaluation.summary()
     summary["checkpoint"] = args.checkpoint
     summary["trained_here"] = trained_here
     out = prepare_out(args.out, args)
+    bar("plot")
     _plot_errors(evaluation, out / "errors.png")
+    bar.close()
+    if sys.stdout.isatty():  # the table is in summary.json too; off a terminal only the last line
+        print("\n".join(evaluation.rows()))
     write_summary(
         out,
         summary,
         args,
         outputs=["errors.png"],
-        note=f"{len(evaluation.tables)} datasets, table above",
+        note=f"{len(evaluation.tables)} datasets"
+        + (", table above" if sys.stdout.isatty() else ", tables in summary.json"),
     )
     return 0
 

@@ -87,7 +87,7 @@ def run(args) -> int:
     import jax
     import numpy as np
 
-    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.cli._common import StageBar, prepare_out, write_summary
     from jaxslam.errors import ConfigError
     from jaxslam.io.g2o import load_posegraph, write_g2o
     from jaxslam.plot.posegraph import plot_before_after
@@ -100,6 +100,8 @@ def run(args) -> int:
         if not args.default_information > 0:
             raise ConfigError("--default-information must be > 0")
         kw["default_information"] = args.default_information * np.eye(6)  # EDGE3 (3D) only
+    bar = StageBar("pgo", ["read", "compile", "solve", "write"])
+    bar("read")
     t_load = time.perf_counter()
     graph, data = load_posegraph(args.file, on_bad_information=args.bad_information, **kw)
     load_s = time.perf_counter() - t_load
@@ -118,9 +120,11 @@ def run(args) -> int:
     if args.backend == "jax":
         from jaxslam.posegraph import solve_jit
 
+        bar("compile")
         t0 = time.perf_counter()
         compiled = solve_jit.lower(graph, cfg).compile()
         prepare_s = time.perf_counter() - t0
+        bar("solve")
         from jaxslam.posegraph.linsolve import clear_cache
 
         clear_cache()  # cold: the symbolic analysis is paid inside the solve, as GTSAM's ordering is
@@ -131,10 +135,13 @@ def run(args) -> int:
     else:
         from jaxslam.posegraph.gtsam_backend import optimize_gtsam
 
+        bar("compile")  # nothing to compile: GTSAM's conversion
+        bar("solve")
         t0 = time.perf_counter()
         res, solve_s = optimize_gtsam(graph, cfg)  # solve_s: optimiser construction + optimize()
         prepare_s = time.perf_counter() - t0 - solve_s  # conversion and the initial error
     N = data.num_poses
+    bar("write")
     out = prepare_out(args.out, args)
     after = poses_to_array(res.values.poses)[:N]
     write_g2o(out / "optimized.g2o", data, poses=after)
@@ -146,6 +153,7 @@ def run(args) -> int:
         title=f"{args.file.split('/')[-1]}: error {float(res.initial_error):.4g} -> {float(res.final_error):.4g}",
         path=out / "before_after.png",
     )
+    bar.close()
     code = int(res.code)
     write_summary(
         out,

@@ -200,12 +200,16 @@ def _visible(
     return (dist - radius[None] <= np.minimum(wall, max_range)) & (dist <= max_range)
 
 
-def run_robot_demo(config: RobotDemoConfig = RobotDemoConfig(), progress=None) -> RobotDemoResult:
+def run_robot_demo(
+    config: RobotDemoConfig = RobotDemoConfig(), progress=None, scan_progress=None
+) -> RobotDemoResult:
     """The whole chain on one generated world; see the module docstring.
 
     Args:
         config: :class:`RobotDemoConfig`.
-        progress: ``(stage: str) -> None`` called as each stage starts (the CLI prints them).
+        progress: ``(stage: str) -> None`` called as each stage starts (world, simulate, slam,
+            plan, people).
+        scan_progress: ``(n: int) -> None`` called as the SLAM stage processes ``n`` more scans.
 
     Raises:
         ConfigError: a world or tour that does not fit the settings.
@@ -273,7 +277,13 @@ def run_robot_demo(config: RobotDemoConfig = RobotDemoConfig(), progress=None) -
     stage("slam")
     t = time.perf_counter()
     slam_cfg = live_config()
-    live = LiveSlam(_driver_scans(angle, rng), slam_cfg, beams=cfg.beams, initial_pose=start)
+    live = LiveSlam(
+        _driver_scans(angle, rng),
+        slam_cfg,
+        beams=cfg.beams,
+        initial_pose=start,
+        progress=scan_progress,
+    )
     res = live.run()
     slam_map = res.occupancy_map()
     idx = res.scan_index

@@ -1,0 +1,89 @@
+"""Progress bars of the CLI: a known total, compilation as its own step, silent off a terminal;
+the tracking pipeline's runs in groups (what its bar counts)."""
+
+from __future__ import annotations
+
+import io
+import sys
+
+import numpy as np
+import pytest
+
+from jaxslam.cli._common import CountBar, StageBar
+
+
+class _Terminal(io.StringIO):
+    def isatty(self) -> bool:
+        return True
+
+
+def _lines(text: str) -> list[str]:
+    return [t.strip() for t in text.replace("\r", "\n").split("\n") if t.strip()]
+
+
+def _terminal(monkeypatch) -> _Terminal:
+    # set in the test body: pytest's capture resets sys.stderr after fixtures are set up
+    err = _Terminal()
+    monkeypatch.setattr(sys, "stderr", err)
+    return err
+
+
+def test_stage_bar_counts_stages(monkeypatch):
+    terminal = _terminal(monkeypatch)
+    bar = StageBar("cmd", ["read", "compile", "solve"])
+    bar("read")
+    bar("compile")
+    bar("solve")
+    bar.close()
+    lines = _lines(terminal.getvalue())
+    assert any("cmd: compile" in t and "stage 1/3" in t for t in lines)
+    assert "stage 3/3" in lines[-1] and "cmd: solve" in lines[-1]
+
+
+def test_count_bar_shows_compilation_then_counts(monkeypatch):
+    terminal = _terminal(monkeypatch)
+    bar = CountBar("track")
+    bar("F", 0, 10)  # starts: compiling
+    bar("F", 0, 10)  # compiled
+    bar("F", 4, 10)
+    bar("F", 10, 10)
+    bar("G", 0, 5)  # a second filter: its own bar
+    bar.close()
+    lines = _lines(terminal.getvalue())
+    assert any("track F: compiling" in t and "0/10" in t for t in lines)
+    # (tqdm skips redraws closer than 0.1 s: the 4/10 may not be drawn; the bar's end is)
+    assert any("track F (compiled in" in t and "10/10" in t for t in lines)
+    assert "track G: compiling" in lines[-1] and "0/5" in lines[-1]
+
+
+def test_bars_are_silent_off_a_terminal(monkeypatch):
+    err = io.StringIO()  # isatty() is False
+    monkeypatch.setattr(sys, "stderr", err)
+    bar = StageBar("cmd", ["a", "b"])
+    bar("a")
+    bar("b")
+    bar.close()
+    cb = CountBar("x")
+    cb("F", 0, 3)
+    cb("F", 3, 3)
+    cb.close()
+    assert err.getvalue() == ""
+
+
+def test_tracking_runs_in_groups():
+    """3 runs in groups of 2 (the last group padded with a copy, dropped): the callback sees the
+    compile step, then each group; three different runs; the means over exactly those three.
+    (Groups of 2 share the compiled program of tests/tracking/test_cli.py's 2-run command.)"""
+    from jaxslam.pipelines.track import run_tracking
+
+    calls = []
+    res = run_tracking("vo-ma", 3, 0, group_size=2, callback=lambda *a: calls.append(a))
+    assert calls == [("GM-PHD", 0, 3), ("GM-PHD", 0, 3), ("GM-PHD", 2, 3), ("GM-PHD", 3, 3)]
+    f = res.filters["GM-PHD"]
+    assert f.ospa_per_run.shape == (3,) and f.cardinality_error_per_run.shape == (3,)
+    assert len(set(np.round(f.ospa_per_run, 6))) == 3  # three different runs, not copies
+    s = res.summary()
+    assert s["mean_ospa"] == pytest.approx(float(f.ospa_per_run.mean()))
+    assert s["runs"] == 3 and s["filter"] == "GM-PHD" and s["ospa_cutoff_m"] == 100.0
+    # the curve is the mean over the three runs, not over the padded four
+    np.testing.assert_allclose(f.ospa_curve.mean(), f.ospa_per_run.mean(), rtol=1e-5)
