@@ -34,7 +34,15 @@ from jaxslam.ekf.models import (
     motion_jacobians,
     observation_jacobians,
 )
-from jaxslam.ekf.state import EkfConfig, EkfParams, EkfState, StepInfo
+from jaxslam.ekf.state import (
+    EkfConfig,
+    EkfParams,
+    EkfState,
+    InitResult,
+    StepInfo,
+    UpdateResult,
+    UpdateStats,
+)
 from jaxslam.errors import ConfigError
 from jaxslam.filters import symmetrize
 from jaxslam.geometry import wrap_angle
@@ -199,7 +207,7 @@ def _update_one(
         P = [*pending, *terms]
     nll = 0.5 * (d2 + jnp.log(det) + 2.0 * jnp.log(2.0 * jnp.pi))
     zero = jnp.zeros((), x.dtype)
-    stats = (
+    stats = UpdateStats(
         jnp.where(accept, d2, zero),
         jnp.where(accept, nll, zero),
         accept.astype(jnp.int32),
@@ -239,14 +247,15 @@ def _nn_distances(x, P, y, S, mask):
 
 def update(
     state: EkfState, meas: Measurements, params: EkfParams, config: EkfConfig
-) -> tuple[EkfState, Bool[Array, " K"], tuple]:
+) -> UpdateResult:
     """Sequential gated updates with all measurements of a step.
 
     Returns:
-        state: updated state.
-        new: (K,) measurements that should start a new landmark (unmapped id for "known"; for "nn",
-            farther than ``new_landmark_threshold`` from every mapped landmark).
-        stats: (nis, nll, n_assoc, n_rejected) sums over the step.
+        :class:`~jaxslam.ekf.state.UpdateResult`: ``state`` (updated), ``new`` ((K,) measurements
+        that should start a new landmark: an unmapped id for "known"; for "nn", farther than
+        ``new_landmark_threshold`` from every mapped landmark) and ``stats``
+        (:class:`~jaxslam.ekf.state.UpdateStats`: nis, nll, n_associated, n_rejected summed over
+        the step).
     """
     K = meas.z.shape[0]
     if config.association == "indexed" and K != state.mask.shape[0]:
@@ -277,12 +286,12 @@ def update(
             found = jnp.isfinite(dmin)
             (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found, lin=lin)
             # an ambiguous measurement (gate < d2 <= new threshold) counts as rejected; a new one does not
-            st = (st[0], st[1], st[2], jnp.where(is_new, 0, st[3]))
+            st = st._replace(n_rejected=jnp.where(is_new, 0, st.n_rejected))
         # the step's sums ride in the carry as one (4,) vector: one small kernel per update
         # instead of four per-measurement outputs (the per-update kernel count is what costs on
         # the CPU)
         acc = acc + _stats_vector(st, dt)
-        hits = hits.at[slot].add(st[2])
+        hits = hits.at[slot].add(st.n_associated)
         return (x, P, acc, hits), (None if indexed else is_new)
 
     def body(carry, m):
@@ -306,7 +315,9 @@ def update(
     )
     if indexed:  # row k is new when measured and its slot is still empty
         new = meas.mask & ~state.mask
-    return state._replace(x=x, P=P, seen=state.seen + hits), new, _stats_from_vector(acc)
+    return UpdateResult(
+        state._replace(x=x, P=P, seen=state.seen + hits), new, _stats_from_vector(acc)
+    )
 
 
 def _linearization_points(state: EkfState, config: EkfConfig):
@@ -314,14 +325,16 @@ def _linearization_points(state: EkfState, config: EkfConfig):
     return (state.prior, state.first) if config.linearization == "fej" else None
 
 
-def _stats_vector(st, dt):
+def _stats_vector(st: UpdateStats, dt):
     """The (nis, nll, n_assoc, n_rejected) of one update as one (4,) float vector."""
-    return jnp.stack([st[0], st[1], st[2].astype(dt), st[3].astype(dt)])
+    return jnp.stack([st.nis, st.nll, st.n_associated.astype(dt), st.n_rejected.astype(dt)])
 
 
-def _stats_from_vector(acc):
+def _stats_from_vector(acc) -> UpdateStats:
     """A step's summed :func:`_stats_vector` back as (nis, nll, n_assoc, n_rejected)."""
-    return acc[0], acc[1], jnp.round(acc[2]).astype(jnp.int32), jnp.round(acc[3]).astype(jnp.int32)
+    return UpdateStats(
+        acc[0], acc[1], jnp.round(acc[2]).astype(jnp.int32), jnp.round(acc[3]).astype(jnp.int32)
+    )
 
 
 def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, config: EkfConfig):
@@ -357,7 +370,7 @@ def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, conf
                 (x, P), (ys[j], ok[j]), params, config, sl[j], fd[j], pending, lin
             )
             acc = acc + _stats_vector(st, dt)
-            hits = hits.at[sl[j]].add(st[2])
+            hits = hits.at[sl[j]].add(st.n_associated)
         return x, _downdate(P, pending), acc, hits
 
     def body(carry, blk):
@@ -375,7 +388,7 @@ def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, conf
 
     init = (state.x, state.P, jnp.zeros(4, dt), jnp.zeros_like(state.seen))
     (x, P, acc, hits), _ = lax.scan(body, init, xs, unroll=config.unroll)
-    return (
+    return UpdateResult(
         state._replace(x=x, P=P, seen=state.seen + hits),
         meas.mask & ~found,
         _stats_from_vector(acc),
@@ -419,21 +432,22 @@ def initialize(
     new: Bool[Array, " K"],
     params: EkfParams,
     config: EkfConfig,
-) -> tuple[EkfState, Int[Array, ""], Int[Array, ""]]:
+) -> InitResult:
     """Add new landmarks by the inverse observation model (with its Jacobians).
 
     ``config.init == "one"`` adds the first candidate of the step only (the others wait for a later
     step); "all" adds every candidate, re-checking each against the landmarks added before it.
 
     Returns:
-        (state, n_added, n_overflow): overflow counts candidates dropped because the map is full.
+        :class:`~jaxslam.ekf.state.InitResult` (state, n_added, n_overflow): overflow counts
+        candidates dropped because the map is full.
     """
     S = params.S.astype(state.x.dtype)
     z = meas.z.astype(state.x.dtype)
     one = config.init == "one"
 
     if config.association == "indexed":
-        return _initialize_indexed(state, z, new, S, one)
+        return InitResult(*_initialize_indexed(state, z, new, S, one))
 
     def still_new(st, y, mid):
         if config.association == "known":
@@ -459,7 +473,7 @@ def initialize(
     )
     if one:  # with a full map every candidate of the step is dropped, not only the first
         over = jnp.where(over > 0, jnp.sum(new.astype(jnp.int32)), 0)
-    return state, added, over
+    return InitResult(state, added, over)
 
 
 def _initialize_indexed(state: EkfState, z, new, S, one: bool):
@@ -574,9 +588,10 @@ def step(
     state = predict(state, u, params, config)
 
     def correct(st):
-        st, new, (nis, nll, n_assoc, n_rej) = update(st, meas, params, config)
-        st, n_new, n_over = initialize(st, meas, new, params, config)
-        return st, (nis, nll, n_assoc, n_rej, n_new, n_over)
+        up = update(st, meas, params, config)
+        ini = initialize(up.state, meas, up.new, params, config)
+        s = up.stats
+        return ini.state, (s.nis, s.nll, s.n_associated, s.n_rejected, ini.n_added, ini.n_overflow)
 
     if config.sparse_steps:  # steps without measurements skip the correction entirely
 

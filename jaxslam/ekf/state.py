@@ -191,6 +191,51 @@ class EkfState(NamedTuple):
     step: Int[Array, ""]
 
 
+class UpdateStats(NamedTuple):
+    """Sums over one step's updates (:func:`jaxslam.ekf.update`).
+
+    Attributes:
+        nis: sum of z' Z^-1 z over the accepted updates.
+        nll: negative log-likelihood of the accepted innovations.
+        n_associated: measurements used in updates.
+        n_rejected: measurements of mapped landmarks rejected by the gate (or ambiguous for "nn").
+    """
+
+    nis: Float[Array, ""]
+    nll: Float[Array, ""]
+    n_associated: Int[Array, ""]
+    n_rejected: Int[Array, ""]
+
+
+class UpdateResult(NamedTuple):
+    """:func:`jaxslam.ekf.update`'s result.
+
+    Attributes:
+        state: the updated state.
+        new: (K,) measurements that should start a new landmark (unmapped id for "known"; for
+            "nn", farther than ``new_landmark_threshold`` from every mapped landmark).
+        stats: :class:`UpdateStats`.
+    """
+
+    state: EkfState
+    new: Bool[Array, " K"]
+    stats: UpdateStats
+
+
+class InitResult(NamedTuple):
+    """:func:`jaxslam.ekf.initialize`'s result.
+
+    Attributes:
+        state: the state with the new landmarks.
+        n_added: landmarks added.
+        n_overflow: candidates dropped because the map is full.
+    """
+
+    state: EkfState
+    n_added: Int[Array, ""]
+    n_overflow: Int[Array, ""]
+
+
 class StepInfo(NamedTuple):
     """Per-step diagnostics (not carried).
 
