@@ -305,186 +305,209 @@ def read_g2o(
             None,
             f"on_bad_information must be error|nearest|drop, got {on_bad_information!r}",
         )
-    path = Path(path)
-    bad: list[BadInformation] = []
-    dropped_lines: set[int] = set()
     if default_information is not None:
         default_information = np.asarray(default_information, dtype=np.float64)
-    verts: dict[int, list[float]] = {}
-    vert_line: dict[int, int] = {}
-    lms: dict[int, list[float]] = {}
-    edges: list[tuple[int, int, list[float], np.ndarray, int]] = []
-    lm_edges: list[tuple[int, int, list[float], np.ndarray, int]] = []
-    dims: set[int] = set()
-    fixed: list[int] = []
-    skipped: dict[str, int] = {}
+    reader = _Records(Path(path), toro_noise, default_information, on_bad_information)
+    for line, s in iter_lines(reader.path):
+        reader.record(line, s.split())
+    return reader.finish()
 
-    def _ids(tok, line, n):
+
+class _Records:
+    """The records of one g2o / TORO file as they are read; :meth:`finish` checks the references
+    between them and builds the :class:`G2OData`."""
+
+    def __init__(self, path: Path, toro_noise: str, default_information, on_bad_information):
+        self.path = path
+        self.toro_noise = toro_noise
+        self.default_information = default_information
+        self.policy = on_bad_information
+        self.bad: list[BadInformation] = []
+        self.dropped_lines: set[int] = set()
+        self.verts: dict[int, list[float]] = {}
+        self.lms: dict[int, list[float]] = {}
+        self.edges: list[tuple[int, int, list[float], np.ndarray, int]] = []
+        self.lm_edges: list[tuple[int, int, list[float], np.ndarray, int]] = []
+        self.dims: set[int] = set()
+        self.fixed: list[int] = []
+        self.skipped: dict[str, int] = {}
+
+    # ------------------------------------------------------------------ one record
+
+    def ids(self, tok, line, n):
         out = []
         for t in tok[1 : 1 + n]:
             try:
                 out.append(int(t))
             except ValueError:
-                raise DataFormatError(path, line, f"vertex id is not an integer: {t!r}") from None
+                raise DataFormatError(
+                    self.path, line, f"vertex id is not an integer: {t!r}"
+                ) from None
         return out
 
-    def _dim(d, line):
-        dims.add(d)
-        if len(dims) > 1:
-            raise DataFormatError(path, line, "file mixes 2D and 3D records")
+    def dim(self, d, line):
+        self.dims.add(d)
+        if len(self.dims) > 1:
+            raise DataFormatError(self.path, line, "file mixes 2D and 3D records")
 
-    for line, s in iter_lines(path):
-        tok = s.split()
+    def record(self, line: int, tok: list[str]) -> None:
         tag = tok[0]
         if tag not in _TOKENS:
-            raise DataFormatError(path, line, f"unknown record tag {tag!r}")
+            raise DataFormatError(self.path, line, f"unknown record tag {tag!r}")
         want = _TOKENS[tag]
         if want is not None:
             ok = len(tok) in want if isinstance(want, tuple) else len(tok) == want
             if not ok:
-                raise DataFormatError(path, line, f"{tag} needs {want} tokens, found {len(tok)}")
-        if tag == "FIX":
-            fixed.extend(_ids(tok, line, len(tok) - 1))
-            skipped[tag] = skipped.get(tag, 0) + 1
-            continue
-        if tag == "EQUIV":
-            _ids(tok, line, 2)
-            skipped[tag] = skipped.get(tag, 0) + 1
-            continue
-        if tag in ("VERTEX_SE2", "VERTEX2", "VERTEX_SE3:QUAT", "VERTEX3", "VERTEX_XY"):
-            (vid,) = _ids(tok, line, 1)
-            vals = parse_floats(tok[2:], path, line)
-            if vid in verts or vid in lms:
-                raise DataFormatError(path, line, f"duplicate vertex id {vid}")
-            if tag == "VERTEX_XY":
-                _dim(2, line)
-                lms[vid] = vals
-                continue
-            if tag in ("VERTEX_SE2", "VERTEX2"):
-                _dim(2, line)
-            elif tag == "VERTEX_SE3:QUAT":
-                _dim(3, line)
-                vals = vals[:3] + _quat_norm(vals[3:], path, line)
-            else:
-                _dim(3, line)
-                vals = vals[:3] + _rpy_to_quat(*vals[3:])
-            verts[vid] = vals
-            vert_line[vid] = line
-            continue
-        # edges
-        a, b = _ids(tok, line, 2)
-        vals = parse_floats(tok[3:], path, line)
+                raise DataFormatError(
+                    self.path, line, f"{tag} needs {want} tokens, found {len(tok)}"
+                )
+        if tag in ("FIX", "EQUIV"):
+            ids = self.ids(tok, line, len(tok) - 1 if tag == "FIX" else 2)
+            if tag == "FIX":
+                self.fixed.extend(ids)
+            self.skipped[tag] = self.skipped.get(tag, 0) + 1
+        elif tag.startswith("VERTEX"):
+            self.vertex(tag, tok, line)
+        else:
+            self.edge(tag, tok, line)
+
+    def vertex(self, tag: str, tok: list[str], line: int) -> None:
+        (vid,) = self.ids(tok, line, 1)
+        vals = parse_floats(tok[2:], self.path, line)
+        if vid in self.verts or vid in self.lms:
+            raise DataFormatError(self.path, line, f"duplicate vertex id {vid}")
+        if tag == "VERTEX_XY":
+            self.dim(2, line)
+            self.lms[vid] = vals
+            return
+        if tag in ("VERTEX_SE2", "VERTEX2"):
+            self.dim(2, line)
+        elif tag == "VERTEX_SE3:QUAT":
+            self.dim(3, line)
+            vals = vals[:3] + _quat_norm(vals[3:], self.path, line)
+        else:  # VERTEX3: roll, pitch, yaw
+            self.dim(3, line)
+            vals = vals[:3] + _rpy_to_quat(*vals[3:])
+        self.verts[vid] = vals
+
+    def measurement(self, tag: str, vals: list[float], line: int):
+        """(measurement, information) of an edge record."""
         if tag in ("EDGE_SE2", "EDGE2"):
-            _dim(2, line)
+            self.dim(2, line)
             meas, noise = vals[:3], vals[3:]
             if tag == "EDGE_SE2":
-                info = upper_to_sym(noise, 3)
-            else:
-                info = _toro2_noise(noise, toro_noise, path, line)
-        elif tag == "EDGE_SE3:QUAT":
-            _dim(3, line)
-            meas = vals[:3] + _quat_norm(vals[3:7], path, line)
-            info = upper_to_sym(vals[7:], 6)
-        elif tag == "EDGE3":
-            _dim(3, line)
+                return meas, upper_to_sym(noise, 3)
+            return meas, _toro2_noise(noise, self.toro_noise, self.path, line)
+        if tag == "EDGE_SE3:QUAT":
+            self.dim(3, line)
+            return vals[:3] + _quat_norm(vals[3:7], self.path, line), upper_to_sym(vals[7:], 6)
+        if tag == "EDGE3":
+            self.dim(3, line)
             meas = vals[:3] + _rpy_to_quat(*vals[3:6])
-            if len(vals) == 6:
-                if default_information is None:
-                    raise DataFormatError(
-                        path,
-                        line,
-                        "EDGE3 has no information matrix; pass default_information (e.g. np.eye(6))",
-                    )
-                info = default_information
-            else:
-                info = upper_to_sym(vals[6:], 6)
-        else:  # EDGE_SE2_XY
-            _dim(2, line)
-            meas = vals[:2]
-            info = upper_to_sym(vals[2:], 2)
+            if len(vals) > 6:
+                return meas, upper_to_sym(vals[6:], 6)
+            if self.default_information is None:
+                raise DataFormatError(
+                    self.path,
+                    line,
+                    "EDGE3 has no information matrix; pass default_information (e.g. np.eye(6))",
+                )
+            return meas, self.default_information
+        self.dim(2, line)  # EDGE_SE2_XY
+        return vals[:2], upper_to_sym(vals[2:], 2)
+
+    def screen_information(self, info, tag: str, a: int, b: int, line: int) -> np.ndarray:
+        """A finite information matrix, positive definite or handled by the policy."""
         info = np.asarray(info, dtype=np.float64)
         if not np.all(np.isfinite(info)):
-            raise DataFormatError(path, line, "information matrix is not finite")
+            raise DataFormatError(self.path, line, "information matrix is not finite")
         min_eig = float(np.min(np.linalg.eigvalsh(info)))
-        if min_eig <= 0:
-            if on_bad_information == "error":
-                raise DataFormatError(
-                    path,
-                    line,
-                    f"information matrix is not positive definite (smallest eigenvalue "
-                    f"{min_eig:.6g}); pass on_bad_information='nearest' or 'drop' to load anyway",
-                )
-            if on_bad_information == "nearest":
-                fixed_info = nearest_pd(info)
-                change = float(np.linalg.norm(fixed_info - info))
-                info = fixed_info
-            else:
-                change = 0.0
-                dropped_lines.add(line)
-            bad.append(BadInformation(line, tag, a, b, on_bad_information, min_eig, change))
-        if tag == "EDGE_SE2_XY":
-            lm_edges.append((a, b, meas, info, line))
+        if min_eig > 0:
+            return info
+        if self.policy == "error":
+            raise DataFormatError(
+                self.path,
+                line,
+                f"information matrix is not positive definite (smallest eigenvalue "
+                f"{min_eig:.6g}); pass on_bad_information='nearest' or 'drop' to load anyway",
+            )
+        change = 0.0
+        if self.policy == "nearest":
+            repaired = nearest_pd(info)
+            change = float(np.linalg.norm(repaired - info))
+            info = repaired
         else:
-            edges.append((a, b, meas, info, line))
+            self.dropped_lines.add(line)
+        self.bad.append(BadInformation(line, tag, a, b, self.policy, min_eig, change))
+        return info
 
-    if not edges and not lm_edges:
-        raise DataFormatError(path, None, "no edge records")
-    dim = dims.pop() if dims else 2
-    has_vertices = len(verts) > 0
+    def edge(self, tag: str, tok: list[str], line: int) -> None:
+        a, b = self.ids(tok, line, 2)
+        meas, info = self.measurement(tag, parse_floats(tok[3:], self.path, line), line)
+        info = self.screen_information(info, tag, a, b, line)
+        (self.lm_edges if tag == "EDGE_SE2_XY" else self.edges).append((a, b, meas, info, line))
 
-    if has_vertices:
-        for a, b, _, _, line in edges:
-            for v in (a, b):
-                if v not in verts:
-                    raise DataFormatError(path, line, f"edge refers to unknown vertex {v}")
-    else:
-        verts = _chain(edges, dim)
-    if dropped_lines:  # dropped after chaining: the measurement still sets initial values
-        edges = [e for e in edges if e[4] not in dropped_lines]
-        lm_edges = [e for e in lm_edges if e[4] not in dropped_lines]
-        if not edges and not lm_edges:
-            raise DataFormatError(path, None, "no edge records left after dropping bad information")
-    for a, b, _, _, line in lm_edges:
-        if a not in verts:
-            raise DataFormatError(path, line, f"landmark edge refers to unknown pose {a}")
-        if lms and b not in lms:
-            raise DataFormatError(path, line, f"landmark edge refers to unknown landmark {b}")
-    if not lms and lm_edges:
-        lms = _init_landmarks(lm_edges, verts)
+    # ------------------------------------------------------------------ the whole file
 
-    ids = np.array(sorted(verts), dtype=np.int64)
-    row = {int(v): k for k, v in enumerate(ids)}
-    poses = np.array([verts[int(v)] for v in ids], dtype=np.float64)
-    E = len(edges)
-    edge_i = np.array([row[e[0]] for e in edges], dtype=np.int64)
-    edge_j = np.array([row[e[1]] for e in edges], dtype=np.int64)
-    pd = 3 if dim == 2 else 7
-    td = 3 if dim == 2 else 6
-    edge_meas = np.array([e[2] for e in edges], dtype=np.float64).reshape(E, pd)
-    edge_info = np.array([e[3] for e in edges], dtype=np.float64).reshape(E, td, td)
-    lm_ids = np.array(sorted(lms), dtype=np.int64)
-    lrow = {int(v): k for k, v in enumerate(lm_ids)}
-    K = len(lm_edges)
-    return G2OData(
-        dim=dim,
-        ids=ids,
-        poses=poses,
-        edge_i=edge_i,
-        edge_j=edge_j,
-        edge_meas=edge_meas,
-        edge_info=edge_info,
-        landmark_ids=lm_ids,
-        landmarks=np.array([lms[int(v)] for v in lm_ids], dtype=np.float64).reshape(-1, 2),
-        lm_pose=np.array([row[e[0]] for e in lm_edges], dtype=np.int64),
-        lm_landmark=np.array([lrow[e[1]] for e in lm_edges], dtype=np.int64),
-        lm_meas=np.array([e[2] for e in lm_edges], dtype=np.float64).reshape(K, 2),
-        lm_info=np.array([e[3] for e in lm_edges], dtype=np.float64).reshape(K, 2, 2),
-        has_vertices=has_vertices,
-        fixed=tuple(fixed),
-        skipped=skipped,
-        path=str(path),
-        bad_information=tuple(bad),
-    )
+    def check_references(self, dim: int) -> None:
+        """Every edge names known vertices (poses chained from the edges when the file has
+        none); dropped edges leave after chaining (their measurements still set initial values)."""
+        path = self.path
+        if self.verts:
+            for a, b, _, _, line in self.edges:
+                for v in (a, b):
+                    if v not in self.verts:
+                        raise DataFormatError(path, line, f"edge refers to unknown vertex {v}")
+        else:
+            self.verts = _chain(self.edges, dim)
+        if self.dropped_lines:
+            self.edges = [e for e in self.edges if e[4] not in self.dropped_lines]
+            self.lm_edges = [e for e in self.lm_edges if e[4] not in self.dropped_lines]
+            if not self.edges and not self.lm_edges:
+                raise DataFormatError(
+                    path, None, "no edge records left after dropping bad information"
+                )
+        for a, b, _, _, line in self.lm_edges:
+            if a not in self.verts:
+                raise DataFormatError(path, line, f"landmark edge refers to unknown pose {a}")
+            if self.lms and b not in self.lms:
+                raise DataFormatError(path, line, f"landmark edge refers to unknown landmark {b}")
+        if not self.lms and self.lm_edges:
+            self.lms = _init_landmarks(self.lm_edges, self.verts)
+
+    def finish(self) -> G2OData:
+        if not self.edges and not self.lm_edges:
+            raise DataFormatError(self.path, None, "no edge records")
+        dim = self.dims.pop() if self.dims else 2
+        has_vertices = len(self.verts) > 0
+        self.check_references(dim)
+        verts, lms, edges, lm_edges = self.verts, self.lms, self.edges, self.lm_edges
+        ids = np.array(sorted(verts), dtype=np.int64)
+        row = {int(v): k for k, v in enumerate(ids)}
+        E, K = len(edges), len(lm_edges)
+        pd, td = (3, 3) if dim == 2 else (7, 6)
+        lm_ids = np.array(sorted(lms), dtype=np.int64)
+        lrow = {int(v): k for k, v in enumerate(lm_ids)}
+        return G2OData(
+            dim=dim,
+            ids=ids,
+            poses=np.array([verts[int(v)] for v in ids], dtype=np.float64),
+            edge_i=np.array([row[e[0]] for e in edges], dtype=np.int64),
+            edge_j=np.array([row[e[1]] for e in edges], dtype=np.int64),
+            edge_meas=np.array([e[2] for e in edges], dtype=np.float64).reshape(E, pd),
+            edge_info=np.array([e[3] for e in edges], dtype=np.float64).reshape(E, td, td),
+            landmark_ids=lm_ids,
+            landmarks=np.array([lms[int(v)] for v in lm_ids], dtype=np.float64).reshape(-1, 2),
+            lm_pose=np.array([row[e[0]] for e in lm_edges], dtype=np.int64),
+            lm_landmark=np.array([lrow[e[1]] for e in lm_edges], dtype=np.int64),
+            lm_meas=np.array([e[2] for e in lm_edges], dtype=np.float64).reshape(K, 2),
+            lm_info=np.array([e[3] for e in lm_edges], dtype=np.float64).reshape(K, 2, 2),
+            has_vertices=has_vertices,
+            fixed=tuple(self.fixed),
+            skipped=self.skipped,
+            path=str(self.path),
+            bad_information=tuple(self.bad),
+        )
 
 
 # ----------------------------------------------------------------------------- chaining helpers

@@ -200,23 +200,50 @@ def from_arrays(
         pi.append(0)
         pm.append(poses[0])
         pinfo.append(np.eye(d) / anchor_sigma**2)
-    P = len(pi)
     L = landmarks.shape[0]
     cap = bucket if pad else (lambda n: n)
-    Np, Ep, Pp, Lp, Kp = cap(N), cap(E), cap(P), cap(L), cap(K)
+    Np, Ep = cap(N), cap(E)
     if capacity is not None:
         if capacity[0] < N or capacity[1] < E:
             raise ConfigError(f"capacity {capacity} smaller than the graph ({N} nodes, {E} edges)")
         Np, Ep = max(Np, capacity[0]), max(Ep, capacity[1])
-    ident = np.zeros((1, poses.shape[1]))
-    if dim == 3:
-        ident[0, 6] = 1.0
+    ident = _identity_row(poses.shape[1])
     pose_arr = np.concatenate([poses, np.repeat(ident, Np - N, 0)], 0)
+    between = _between_factors(edge_i, edge_j, edge_meas, edge_info, robust_mask, Ep, dim, dtype)
+    prior = _prior_factors(pi, pm, pinfo, cap, dim, dtype)
+    points = _point_factors(lm_pose, lm_landmark, lm_meas, lm_info, K, cap(K), dtype)
+    values = Values(
+        poses=poses_from_array(pose_arr, dim, dtype),
+        landmarks=jnp.asarray(_pad(landmarks, cap(L)), dtype=dtype),
+    )
+    return PoseGraph(
+        values=values,
+        pose_mask=jnp.asarray(_pad(np.ones(N, bool), Np, False)),
+        landmark_mask=jnp.asarray(_pad(np.ones(L, bool), cap(L), False)),
+        between=between,
+        prior=prior,
+        points=points,
+    )
+
+
+def _identity_row(width: int) -> np.ndarray:
+    """(1, width) identity pose: [0, 0, 0] in 2D, [0, 0, 0, 0, 0, 0, 1] in 3D (padding rows)."""
+    ident = np.zeros((1, width))
+    if width == 7:
+        ident[0, 6] = 1.0
+    return ident
+
+
+def _between_factors(edge_i, edge_j, edge_meas, edge_info, robust_mask, Ep, dim, dtype) -> Between:
+    """Relative-pose factors padded to ``Ep`` (identity measurements, masked out)."""
+    E = edge_i.shape[0]
+    d = 3 if dim == 2 else 6
+    ident = _identity_row(3 if dim == 2 else 7)
     meas_arr = np.concatenate(
         [np.asarray(edge_meas, np.float64).reshape(E, -1), np.repeat(ident, Ep - E, 0)], 0
     )
     U = _pad(_sqrt_info(np.asarray(edge_info, np.float64).reshape(E, d, d)), Ep)
-    between = Between(
+    return Between(
         i=jnp.asarray(_pad(edge_i, Ep)),
         j=jnp.asarray(_pad(edge_j, Ep)),
         measurement=poses_from_array(meas_arr, dim, dtype),
@@ -224,10 +251,18 @@ def from_arrays(
         robust=jnp.asarray(_pad(np.asarray(robust_mask, bool), Ep, False)),
         mask=jnp.asarray(_pad(np.ones(E, bool), Ep, False)),
     )
+
+
+def _prior_factors(pi, pm, pinfo, cap, dim, dtype) -> Prior:
+    """Pose priors (the explicit ones and the anchor) padded to ``cap(P)``."""
+    P = len(pi)
+    Pp = cap(P)
+    d, width = (3, 3) if dim == 2 else (6, 7)
     pm_arr = np.concatenate(
-        [np.asarray(pm, np.float64).reshape(P, poses.shape[1]), np.repeat(ident, Pp - P, 0)], 0
+        [np.asarray(pm, np.float64).reshape(P, width), np.repeat(_identity_row(width), Pp - P, 0)],
+        0,
     )
-    prior = Prior(
+    return Prior(
         i=jnp.asarray(_pad(np.asarray(pi, np.int32).reshape(P), Pp)),
         measurement=poses_from_array(pm_arr, dim, dtype),
         sqrt_info=jnp.asarray(
@@ -235,13 +270,17 @@ def from_arrays(
         ),
         mask=jnp.asarray(_pad(np.ones(P, bool), Pp, False)),
     )
+
+
+def _point_factors(lm_pose, lm_landmark, lm_meas, lm_info, K, Kp, dtype) -> PointObs:
+    """2D landmark observations (pose, landmark, measured position in the pose's frame)."""
     if K:
         lm_U = _sqrt_info(np.asarray(lm_info, np.float64).reshape(K, 2, 2))
         lm_meas_a = np.asarray(lm_meas, np.float64).reshape(K, 2)
     else:
         lm_U = np.zeros((0, 2, 2))
         lm_meas_a = np.zeros((0, 2))
-    points = PointObs(
+    return PointObs(
         pose=jnp.asarray(
             _pad(np.asarray([] if lm_pose is None else lm_pose, np.int32).reshape(K), Kp)
         ),
@@ -252,18 +291,6 @@ def from_arrays(
         sqrt_info=jnp.asarray(_pad(lm_U, Kp), dtype=dtype),
         robust=jnp.asarray(np.zeros(Kp, bool)),
         mask=jnp.asarray(_pad(np.ones(K, bool), Kp, False)),
-    )
-    values = Values(
-        poses=poses_from_array(pose_arr, dim, dtype),
-        landmarks=jnp.asarray(_pad(landmarks, Lp), dtype=dtype),
-    )
-    return PoseGraph(
-        values=values,
-        pose_mask=jnp.asarray(_pad(np.ones(N, bool), Np, False)),
-        landmark_mask=jnp.asarray(_pad(np.ones(L, bool), Lp, False)),
-        between=between,
-        prior=prior,
-        points=points,
     )
 
 

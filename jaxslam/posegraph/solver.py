@@ -144,6 +144,72 @@ def pad_diagonal(graph: PoseGraph, dtype):
     return jnp.concatenate([pm, lm]).astype(dtype)
 
 
+def _lm_step(s: _State, graph: PoseGraph, config: SolverConfig, idx, pad) -> _State:
+    """One Gauss-Newton / Levenberg-Marquardt iteration of :func:`solve`: solve the damped normal
+    equations, try the step, accept or reject it on the cost decrease and the model fidelity,
+    update the damping and the stopping code."""
+    kernel, kk = config.kernel, config.kernel_k
+    lm = config.method == "lm"
+    lin = s.lin
+    if config.damping == "diagonal":
+        D = jnp.clip(lin.hdiag, 1e-6, 1e32)
+    else:
+        D = jnp.ones_like(lin.hdiag)
+    diag = s.lam * D + pad
+    delta = sparse_solve(idx, lin.blocks, diag, -lin.grad, backend=config.linear_solver)
+    ok_lin = jnp.all(jnp.isfinite(delta))
+    delta = jnp.where(ok_lin, delta, 0.0)
+    new_values = retract(graph, s.values, delta)
+    new_cost = total_cost(graph, new_values, kernel, kk)
+    model_dec = 0.5 * (s.lam * jnp.sum(D * delta * delta) - jnp.dot(lin.grad, delta))
+    dec = s.cost - new_cost
+    fidelity = dec / jnp.where(model_dec > 0, model_dec, 1.0)
+    accept = ok_lin & jnp.isfinite(new_cost) & (dec > 0) & (model_dec > 0)
+    if lm:
+        accept = accept & (fidelity > config.min_model_fidelity)
+    converged_step = accept & ((dec <= config.abs_tol) | (dec <= config.rel_tol * jnp.abs(s.cost)))
+    # Round-off stop: a rejected, nearly undamped step whose quadratic model promises less
+    # than max(10 tol, 1e-8 cost) means the optimum is reached to working precision (the
+    # cost's own round-off is ~1e-9 relative on large graphs with large coordinates).
+    tol = config.rel_tol * jnp.abs(s.cost) + config.abs_tol
+    floor = jnp.maximum(10.0 * tol, 1e-8 * jnp.abs(s.cost))
+    at_opt = (~accept) & ok_lin & (model_dec <= floor) & (s.lam <= 1e-3)
+    values = jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), new_values, s.values)
+    lin_new = jax.lax.cond(accept, lambda v: linearize(graph, v, kernel, kk), lambda v: lin, values)
+    cost = jnp.where(accept, new_cost, s.cost)
+    if lm:
+        lam = jnp.where(
+            accept,
+            jnp.maximum(s.lam / config.lambda_factor, config.lambda_min),
+            s.lam * config.lambda_factor,
+        )
+        lam_out = (~accept) & (lam > config.lambda_max)
+    else:
+        lam = s.lam
+        lam_out = ~accept
+    nonfinite = ~ok_lin
+    code = jnp.where(
+        nonfinite,
+        ResultCode.NONFINITE,
+        jnp.where(
+            converged_step | at_opt,
+            ResultCode.CONVERGED,
+            jnp.where(lam_out, ResultCode.LAMBDA_LIMIT, s.code),
+        ),
+    ).astype(jnp.int32)
+    done = nonfinite | converged_step | at_opt | lam_out
+    return _State(
+        values=values,
+        lin=lin_new,
+        cost=cost,
+        lam=lam,
+        iterations=s.iterations + accept.astype(jnp.int32),
+        solves=s.solves + 1,
+        code=code,
+        done=done,
+    )
+
+
 def solve(graph: PoseGraph, config: SolverConfig = SolverConfig()) -> SolveResult:
     """Optimise the graph from its initial values (jit/vmap-able; ``config`` static).
 
@@ -160,10 +226,6 @@ def solve(graph: PoseGraph, config: SolverConfig = SolverConfig()) -> SolveResul
     idx = factor_indices(graph)
     pad = pad_diagonal(graph, dtype)
     lm = config.method == "lm"
-
-    def cost_of(values):
-        return total_cost(graph, values, kernel, kk)
-
     lin0 = linearize(graph, graph.values, kernel, kk)
     lam0 = jnp.asarray(config.lambda_init if lm else 0.0, dtype)
     finite0 = jnp.isfinite(lin0.cost)
@@ -182,68 +244,7 @@ def solve(graph: PoseGraph, config: SolverConfig = SolverConfig()) -> SolveResul
         return (~s.done) & (s.iterations < config.max_iterations) & (s.solves < config.max_solves)
 
     def body(s):
-        lin = s.lin
-        if config.damping == "diagonal":
-            D = jnp.clip(lin.hdiag, 1e-6, 1e32)
-        else:
-            D = jnp.ones_like(lin.hdiag)
-        diag = s.lam * D + pad
-        delta = sparse_solve(idx, lin.blocks, diag, -lin.grad, backend=config.linear_solver)
-        ok_lin = jnp.all(jnp.isfinite(delta))
-        delta = jnp.where(ok_lin, delta, 0.0)
-        new_values = retract(graph, s.values, delta)
-        new_cost = cost_of(new_values)
-        model_dec = 0.5 * (s.lam * jnp.sum(D * delta * delta) - jnp.dot(lin.grad, delta))
-        dec = s.cost - new_cost
-        fidelity = dec / jnp.where(model_dec > 0, model_dec, 1.0)
-        accept = ok_lin & jnp.isfinite(new_cost) & (dec > 0) & (model_dec > 0)
-        if lm:
-            accept = accept & (fidelity > config.min_model_fidelity)
-        converged_step = accept & (
-            (dec <= config.abs_tol) | (dec <= config.rel_tol * jnp.abs(s.cost))
-        )
-        # Round-off stop: a rejected, nearly undamped step whose quadratic model promises less
-        # than max(10 tol, 1e-8 cost) means the optimum is reached to working precision (the
-        # cost's own round-off is ~1e-9 relative on large graphs with large coordinates).
-        tol = config.rel_tol * jnp.abs(s.cost) + config.abs_tol
-        floor = jnp.maximum(10.0 * tol, 1e-8 * jnp.abs(s.cost))
-        at_opt = (~accept) & ok_lin & (model_dec <= floor) & (s.lam <= 1e-3)
-        values = jax.tree_util.tree_map(lambda a, b: jnp.where(accept, a, b), new_values, s.values)
-        lin_new = jax.lax.cond(
-            accept, lambda v: linearize(graph, v, kernel, kk), lambda v: lin, values
-        )
-        cost = jnp.where(accept, new_cost, s.cost)
-        if lm:
-            lam = jnp.where(
-                accept,
-                jnp.maximum(s.lam / config.lambda_factor, config.lambda_min),
-                s.lam * config.lambda_factor,
-            )
-            lam_out = (~accept) & (lam > config.lambda_max)
-        else:
-            lam = s.lam
-            lam_out = ~accept
-        nonfinite = ~ok_lin
-        code = jnp.where(
-            nonfinite,
-            ResultCode.NONFINITE,
-            jnp.where(
-                converged_step | at_opt,
-                ResultCode.CONVERGED,
-                jnp.where(lam_out, ResultCode.LAMBDA_LIMIT, s.code),
-            ),
-        ).astype(jnp.int32)
-        done = nonfinite | converged_step | at_opt | lam_out
-        return _State(
-            values=values,
-            lin=lin_new,
-            cost=cost,
-            lam=lam,
-            iterations=s.iterations + accept.astype(jnp.int32),
-            solves=s.solves + 1,
-            code=code,
-            done=done,
-        )
+        return _lm_step(s, graph, config, idx, pad)
 
     out = jax.lax.while_loop(cond, body, state)
     return SolveResult(
