@@ -458,9 +458,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
     cols = read_calibration_csv(args.reference)
     rep = calibration_report(cols, args.tol_angle, args.tol_distance, args.step)
     out = prepare_out(args.out, args)
-    if rep["layout"] == "points":
+    if rep.layout == "points":
         png = plot_calibration(rep, out / "calibration.png")
     else:
         png = plot_sets(rep, out / "calibration_sets.png")
-    write_summary(out, rep, args, outputs=[png.name], note=f"{rep['layout']} layout")
+    write_summary(out, rep.to_dict(), args, outputs=[png.name], note=f"{rep.layout} layout")
     return 0

@@ -32,6 +32,7 @@ import queue
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -54,6 +55,9 @@ __all__ = [
     "scans_to_arrays",
     "read_calibration_csv",
     "calibration_report",
+    "CalibrationReport",
+    "points_report",
+    "sets_report",
     "DEFAULT_BAUDRATE",
     "FAST_BAUDRATE",
 ]
@@ -845,75 +849,119 @@ def read_calibration_csv(path) -> dict[str, np.ndarray]:
     return cols
 
 
+@dataclass(frozen=True)
+class CalibrationReport:
+    """:func:`calibration_report`'s result.
+
+    Attributes:
+        layout: ``"points"`` or ``"sets"``.
+        points: per-point arrays (errors, or the sets and their steps).
+        overall: summary figures of the table.
+        fit: ``sensor = bias_mm + scale * reference`` least-squares fit (points layout; else None).
+        tolerance: the tolerances checked.
+        within_tolerance: every error within them.
+
+    ``report["overall"]`` (dict-style access) and :meth:`to_dict` serve JSON writers.
+    """
+
+    layout: str
+    points: dict
+    overall: dict
+    tolerance: dict
+    within_tolerance: bool
+    fit: dict | None = None
+
+    def to_dict(self) -> dict:
+        out = {
+            "layout": self.layout,
+            "points": self.points,
+            "overall": self.overall,
+            "tolerance": self.tolerance,
+            "within_tolerance": self.within_tolerance,
+        }
+        if self.fit is not None:
+            out["fit"] = self.fit
+        return out
+
+    def __getitem__(self, key: str):
+        return self.to_dict()[key]
+
+
 def calibration_report(
     cols: dict[str, np.ndarray],
     tol_angle_deg: float = 0.5,
     tol_distance_mm: float = 5.0,
     nominal_step_mm: float = 100.0,
-) -> dict:
-    """Compare sensor readings with reference measurements.
+) -> CalibrationReport:
+    """Compare sensor readings with reference measurements (the table's layout picks the report).
 
-    *Points* layout: per point and overall angle/distance error (sensor - reference), their bias
-    (mean), standard deviation (ddof=1), largest magnitude and percent error, and a least-squares
-    fit ``sensor = bias + scale * reference`` with its residuals. *Sets* layout: the step between
-    consecutive sets per point against ``nominal_step_mm``.
-
-    Returns:
-        A JSON-ready dict with ``layout``, ``points``, ``overall``, ``fit`` (points layout),
-        ``tolerance`` and ``within_tolerance``.
+    *Points* layout (:func:`points_report`): per point and overall angle/distance error (sensor -
+    reference), their bias (mean), standard deviation (ddof=1), largest magnitude and percent
+    error, and a least-squares fit ``sensor = bias + scale * reference`` with its residuals.
+    *Sets* layout (:func:`sets_report`): the step between consecutive sets per point against
+    ``nominal_step_mm``.
     """
     if all(c in cols for c in _CAL_POINTS):
-        sa, sd = cols["sensor_angle_deg"], cols["sensor_distance_mm"]
-        ra, rd = cols["reference_angle_deg"], cols["reference_distance_mm"]
-        ea = (sa - ra + 180.0) % 360.0 - 180.0
-        ed = sd - rd
-        pct = 100.0 * ed / rd
-        A = np.stack([np.ones_like(rd), rd], -1)
-        (bias, scale), *_ = np.linalg.lstsq(A, sd, rcond=None)
-        resid = sd - (bias + scale * rd)
-        n = sd.shape[0]
-        overall = {
-            "n_points": n,
-            "angle_bias_deg": float(ea.mean()),
-            "angle_std_deg": float(ea.std(ddof=1)) if n > 1 else 0.0,
-            "angle_max_abs_deg": float(np.abs(ea).max()),
-            "distance_bias_mm": float(ed.mean()),
-            "distance_std_mm": float(ed.std(ddof=1)) if n > 1 else 0.0,
-            "distance_max_abs_mm": float(np.abs(ed).max()),
-            "distance_rms_mm": float(np.sqrt(np.mean(ed**2))),
-            "percent_error_mean": float(pct.mean()),
-            "percent_error_max_abs": float(np.abs(pct).max()),
-        }
-        within = bool(
-            overall["angle_max_abs_deg"] <= tol_angle_deg
-            and overall["distance_max_abs_mm"] <= tol_distance_mm
-        )
-        pts = {
-            "sensor_angle_deg": sa,
-            "sensor_distance_mm": sd,
-            "reference_angle_deg": ra,
-            "reference_distance_mm": rd,
-            "angle_error_deg": ea,
-            "distance_error_mm": ed,
-            "percent_error": pct,
-        }
-        for extra in ("sensor_quality", "reference_height_mm"):
-            if extra in cols:
-                pts[extra] = cols[extra]
-        return {
-            "layout": "points",
-            "points": pts,
-            "overall": overall,
-            "fit": {
-                "model": "sensor = bias_mm + scale * reference",
-                "bias_mm": float(bias),
-                "scale": float(scale),
-                "residual_std_mm": float(resid.std(ddof=2)) if n > 2 else 0.0,
-                "residual_max_abs_mm": float(np.abs(resid).max()),
-            },
-            "tolerance": {"angle_deg": tol_angle_deg, "distance_mm": tol_distance_mm},
-            "within_tolerance": within,
-        }
+        return points_report(cols, tol_angle_deg, tol_distance_mm)
+    return sets_report(cols, tol_distance_mm, nominal_step_mm)
+
+
+def points_report(
+    cols: dict[str, np.ndarray], tol_angle_deg: float = 0.5, tol_distance_mm: float = 5.0
+) -> CalibrationReport:
+    """The *points* layout of :func:`calibration_report`."""
+    sa, sd = cols["sensor_angle_deg"], cols["sensor_distance_mm"]
+    ra, rd = cols["reference_angle_deg"], cols["reference_distance_mm"]
+    ea = (sa - ra + 180.0) % 360.0 - 180.0
+    ed = sd - rd
+    pct = 100.0 * ed / rd
+    A = np.stack([np.ones_like(rd), rd], -1)
+    (bias, scale), *_ = np.linalg.lstsq(A, sd, rcond=None)
+    resid = sd - (bias + scale * rd)
+    n = sd.shape[0]
+    overall = {
+        "n_points": n,
+        "angle_bias_deg": float(ea.mean()),
+        "angle_std_deg": float(ea.std(ddof=1)) if n > 1 else 0.0,
+        "angle_max_abs_deg": float(np.abs(ea).max()),
+        "distance_bias_mm": float(ed.mean()),
+        "distance_std_mm": float(ed.std(ddof=1)) if n > 1 else 0.0,
+        "distance_max_abs_mm": float(np.abs(ed).max()),
+        "distance_rms_mm": float(np.sqrt(np.mean(ed**2))),
+        "percent_error_mean": float(pct.mean()),
+        "percent_error_max_abs": float(np.abs(pct).max()),
+    }
+    within = bool(
+        overall["angle_max_abs_deg"] <= tol_angle_deg
+        and overall["distance_max_abs_mm"] <= tol_distance_mm
+    )
+    pts = {
+        "sensor_angle_deg": sa,
+        "sensor_distance_mm": sd,
+        "reference_angle_deg": ra,
+        "reference_distance_mm": rd,
+        "angle_error_deg": ea,
+        "distance_error_mm": ed,
+        "percent_error": pct,
+    }
+    for extra in ("sensor_quality", "reference_height_mm"):
+        if extra in cols:
+            pts[extra] = cols[extra]
+    fit = {
+        "model": "sensor = bias_mm + scale * reference",
+        "bias_mm": float(bias),
+        "scale": float(scale),
+        "residual_std_mm": float(resid.std(ddof=2)) if n > 2 else 0.0,
+        "residual_max_abs_mm": float(np.abs(resid).max()),
+    }
+    tolerance = {"angle_deg": tol_angle_deg, "distance_mm": tol_distance_mm}
+    return CalibrationReport("points", pts, overall, tolerance, within, fit)
+
+
+def sets_report(
+    cols: dict[str, np.ndarray], tol_distance_mm: float = 5.0, nominal_step_mm: float = 100.0
+) -> CalibrationReport:
+    """The *sets* layout of :func:`calibration_report`."""
     names = sorted(h for h in cols if h.startswith("distance_set"))
     sets = np.stack([cols[h] for h in names], 0)  # (K, N)
     steps = np.diff(sets, axis=0)
@@ -927,15 +975,11 @@ def calibration_report(
         "step_error_median_abs_mm": float(np.median(np.abs(err))),
         "nominal_step_mm": nominal_step_mm,
     }
-    return {
-        "layout": "sets",
-        "points": {
-            "sensor_angle_deg": cols["sensor_angle_deg"],
-            "sets_mm": dict(zip(names, sets, strict=True)),
-            "step_mm": steps,
-            "step_error_mm": err,
-        },
-        "overall": overall,
-        "tolerance": {"distance_mm": tol_distance_mm},
-        "within_tolerance": bool(np.abs(err).max() <= tol_distance_mm),
+    pts = {
+        "sensor_angle_deg": cols["sensor_angle_deg"],
+        "sets_mm": dict(zip(names, sets, strict=True)),
+        "step_mm": steps,
+        "step_error_mm": err,
     }
+    within = bool(np.abs(err).max() <= tol_distance_mm)
+    return CalibrationReport("sets", pts, overall, {"distance_mm": tol_distance_mm}, within)

@@ -44,7 +44,7 @@ def plot_scans(
     return save_figure(fig, path, dpi=110)
 
 
-def plot_calibration(report: dict, path: str | Path) -> Path:
+def plot_calibration(report, path: str | Path) -> Path:
     """Sensor vs reference (points in the plane) and the per-point distance/angle errors."""
     import matplotlib.pyplot as plt
 
@@ -85,7 +85,7 @@ def plot_calibration(report: dict, path: str | Path) -> Path:
     return save_figure(fig, path, dpi=110)
 
 
-def plot_sets(report: dict, path: str | Path) -> Path:
+def plot_sets(report, path: str | Path) -> Path:
     """Distance sets of one object moved between sets (calibration test 2)."""
     import matplotlib.pyplot as plt
 
