@@ -209,13 +209,27 @@ def band_segments(
     return BandMatch(best, qmask, px, py, tuple(out_f), j)
 
 
-def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
+class BandNeighbors(NamedTuple):
+    """:func:`band_match`'s result, one row per query.
+
+    Attributes:
+        index: (N,) int32 matched target index (clipped into range; see ``distance_sq``).
+        distance_sq: (N,) squared distance, inf where no candidate was valid.
+        points: (N, 2) the matched target points.
+        fields: the matched per-target fields, in the order given.
+    """
+
+    index: Array
+    distance_sq: Array
+    points: Array
+    fields: list
+
+
+def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()) -> BandNeighbors:
     """Band nearest neighbours with per-target fields carried along, without any gather.
 
-    See :func:`band_segments`; this flattens its result to one row per query.
-
-    Returns:
-        (idx (N,) int32, d2 (N,) with inf where none, matched points (N, 2), matched fields).
+    See :func:`band_segments`; this flattens its result to one row per query
+    (:class:`BandNeighbors`; unpacks as ``idx, d2, points, fields``).
     """
     n = q.shape[0] if not isinstance(q, tuple) else q[0].shape[0]
     m = index.points.shape[0]
@@ -228,7 +242,7 @@ def band_match(index: NeighborIndex, q, qmask, search: ScanWindow, fields=()):
         g.reshape((-1,) + g.shape[2:])[:n].reshape((n,) + f.shape[1:]).astype(f.dtype)
         for g, f in zip(r.fields, fields, strict=True)
     ]
-    return j, jnp.where(found, best, jnp.inf), jnp.stack([px, py], -1), pf
+    return BandNeighbors(j, jnp.where(found, best, jnp.inf), jnp.stack([px, py], -1), pf)
 
 
 def band_nearest(index: NeighborIndex, q, qmask, search: ScanWindow):

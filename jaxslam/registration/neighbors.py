@@ -28,6 +28,7 @@ import jax.numpy as jnp
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.registration._band import (  # noqa: F401 - the band search of 2D scans, importable here too
     BandMatch,
+    BandNeighbors,
     band_layout,
     band_match,
     band_nearest,
