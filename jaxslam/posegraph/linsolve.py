@@ -307,7 +307,7 @@ def _solve_one(backend, pat, vals, rhs):
             x = pat.solver.solve(rhs)
         else:
             full = (A + sp.triu(A, 1).T).tocsc()
-            # COLAMD: 0.085 s on M3500 vs 0.38 s for MMD_AT_PLUS_A, 1.6 s vs 216 s on sphere2500
+            # COLAMD: far less fill than MMD_AT_PLUS_A on pose graphs (benchmarks/NOTES.md)
             x = sp.linalg.splu(full, permc_spec="COLAMD").solve(rhs)
     except Exception:  # singular / not factorisable: report through NaN, the solver flags it
         pat.solver = None
@@ -315,9 +315,9 @@ def _solve_one(backend, pat, vals, rhs):
     return x
 
 
-DENSE_MAX_UNKNOWNS = 320  # "auto" solves systems up to this size densely inside XLA (measured:
-# pose3example-grid, 162 unknowns, 2.1x faster per solve call than the sparse callback; w100,
-# 300, 1.1x; a dense Cholesky of 384 unknowns already costs about the callback's ~1 ms)
+# "auto" solves systems up to this size densely inside XLA: below it a dense Cholesky costs less
+# than the sparse path's host round trip (benchmarks/NOTES.md)
+DENSE_MAX_UNKNOWNS = 320
 
 
 def dense_solve(idx_list, blocks_list, diag, rhs):
@@ -360,9 +360,9 @@ def sparse_solve(idx_list, blocks_list, diag, rhs, *, backend: str = "auto"):
         raise ConfigError(f"linear solver {backend!r} not available; have {available_backends()}")
     n = rhs.shape[-1]
     dtype = rhs.dtype
-    # one operand: every pure_callback operand costs ~60-100 us of conversion per call (measured),
-    # more than a small graph's factorisation; indices travel as floats (exact below 2^24 even
-    # in float32, and n is far below that)
+    # one operand: each pure_callback operand has a fixed conversion cost per call, more than a
+    # small graph's factorisation; indices travel as floats (exact below 2^24 even in float32,
+    # and n is far below that)
     shapes = tuple(tuple(i.shape) for i in idx_list)
     n_idx = sum(int(np.prod(s_)) for s_ in shapes)
     parts = (
@@ -370,8 +370,8 @@ def sparse_solve(idx_list, blocks_list, diag, rhs, *, backend: str = "auto"):
         + [b.reshape(-1).astype(dtype) for b in blocks_list]
         + [diag.astype(dtype).reshape(-1), rhs.reshape(-1)]
     )
-    # written part by part into one buffer (in-place updates): as one concatenate, XLA:CPU fused
-    # the blocks' producers into a select-per-element loop 30x slower than these copies
+    # written part by part into one buffer (in-place updates): one concatenate lets XLA fuse the
+    # blocks' producers into a select-per-element loop far slower than these copies
     flat = jnp.zeros((sum(p.shape[0] for p in parts),), dtype)
     o = 0
     for part in parts:
