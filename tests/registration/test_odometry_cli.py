@@ -11,7 +11,7 @@ import pytest
 
 from jaxslam.cli._common import contract_problems
 from jaxslam.cli.main import main
-from jaxslam.cli.odometry import FRAME_INDEX
+from jaxslam.pipelines.odometry import FRAME_INDEX
 from jaxslam.errors import DataFormatError
 from jaxslam.io.trajectory import read_kitti, read_kitti_times, read_tum
 
