@@ -89,8 +89,11 @@ def predict(
         # FEJ evaluates dp/dtheta = J (p_{k+1|k} - p_{k|k}) at the last prior instead of p_{k|k}
         d = pose[:2] - state.prior[:2].astype(x.dtype)
         F = F.at[0, 2].set(-d[1]).at[1, 2].set(d[0])
-    Prr = F @ P[:3, :3] @ F.T + G @ params.Q.astype(x.dtype) @ G.T
-    Prm = F @ P[:3, 3:]
+    # every new block is computed from the 3 x n product F P[:3] (never from P itself after its
+    # first read): XLA then updates P in place instead of copying the whole n x n matrix per step
+    Pr = F @ P[:3, :]
+    Prr = Pr[:, :3] @ F.T + G @ params.Q.astype(x.dtype) @ G.T
+    Prm = Pr[:, 3:]
     P = P.at[:3, :3].set(symmetrize(Prr)).at[:3, 3:].set(Prm).at[3:, :3].set(Prm.T)
     return state._replace(x=x.at[:3].set(pose), P=P, prior=pose.astype(state.prior.dtype))
 
