@@ -8,6 +8,12 @@ compute the same algorithm (equality tests in ``tests/place/test_scancontext.py`
 compared here too). Plus AdaBoost pair-feature throughput.
 
     python benchmarks/place_recognition.py [--quick]
+    python benchmarks/place_recognition.py --protocol [--quick]
+
+``--protocol``: the AdaBoost protocol of Granström et al. within one outdoor log
+(freiburg-campus): pair-level stratified 5-fold CV and the scan-disjoint split (2 of 5 time blocks),
+detection at 0 % false alarm per fold (mean, spread) for loops within 1 / 2 / 3 m, against the
+source's published 66 / 34 / 18 % (:mod:`jaxslam.place.protocol`).
 
 Times are medians of several runs on both sides, ours after a warm-up call (compilation excluded,
 and reported apart); every side runs in this process on all its cores (NumPy's FFTs and einsum
@@ -67,7 +73,10 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--loop-scans", type=int, default=300, help="prefix for the loop NumPy reference"
     )
+    ap.add_argument("--protocol", action="store_true", help="the AdaBoost CV protocol only")
     args = ap.parse_args(argv)
+    if args.protocol:
+        return protocol(args.quick)
 
     log = read_carmen(data_path("lidar", "carmen2d", args.log))
     pts, mask = scans_to_points(log, max_range=40.0)
@@ -223,6 +232,58 @@ def main(argv=None) -> int:
                 "adaboost_pairs_per_s_numpy": 1 / t_np_pairs,
                 "full_log_seconds": results.get("full", r0)["desc"]
                 + results.get("full", r0)["ret"],
+            }
+        )
+    )
+    return 0
+
+
+def protocol(quick: bool = False) -> int:
+    """AdaBoost CV on freiburg-campus (module doc); prints the table and one JSON line."""
+    from jaxslam.place import protocol as PR
+    from jaxslam.place.adaboost import sample_pairs
+
+    log = read_carmen(data_path("lidar", "carmen2d", "freiburg-campus-corrected.log.gz"))
+    fcfg = F.FeatureConfig()
+    f = F.batch_features_2d(jnp.asarray(log.ranges), jnp.asarray(log.angles), fcfg)
+    n_est = 30 if quick else 100
+    published = {1.0: 0.66, 2.0: 0.34, 3.0: 0.18}
+    rows = []
+    print(f"freiburg-campus, {len(log)} scans, AdaBoost {n_est} stumps, 5 negatives per positive")
+    print("| loops within | protocol | folds | detection at 0 % FA (mean +- std) | AUC | source |")
+    print("|---|---|---|---|---|---|")
+    for gt in (1.0, 2.0, 3.0):
+        pairs, y = sample_pairs(log.poses, gt, 50, neg_per_pos=5.0, seed=0)
+        X = np.asarray(F.pair_features(f.type1, f.hist, jnp.asarray(pairs), fcfg.num_bins))
+        for name, folds in (
+            ("pair-level 5-fold", PR.pair_folds(y, 5)),
+            ("scan-disjoint, 2 of 5 time blocks", PR.scan_disjoint_folds(pairs, len(log), 5)),
+        ):
+            r = PR.cross_validate(X, y, folds, n_estimators=n_est)
+            rows.append((gt, name, r))
+            print(
+                f"| {gt:g} m | {name} | {r.auc.size} | {100 * r.mean:.1f} +- {100 * r.std:.1f} % "
+                f"| {np.mean(r.auc):.3f} | {100 * published[gt]:.0f} % |"
+            )
+    ours = rows[0][2].mean
+    table = [
+        {"gt_m": g, "protocol": n, "mean": r.mean, "std": r.std, "auc": float(np.mean(r.auc))}
+        for g, n, r in rows
+    ]
+    print(
+        json.dumps(
+            {
+                "benchmark": "place_recognition_adaboost_protocol",
+                "metric": "detection at 0 % false alarm, loops within 1 m, pair-level 5-fold CV",
+                "ours": ours,
+                "anchor": published[1.0],
+                "anchor_name": "Granstrom et al. 2009 (published figure)",
+                "ratio": ours / published[1.0],
+                "higher_is_better": True,
+                "anchor_version": "published",
+                "cores_ours": os.cpu_count(),
+                "cores_anchor": None,
+                "table": table,
             }
         )
     )

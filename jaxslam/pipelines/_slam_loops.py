@@ -1,12 +1,17 @@
 """Loop closure of the 2D laser SLAM pipeline: windowed correlative search of a keyframe's scan
 against the submap around an older keyframe near its current estimate (Cartographer's constraint
 builder), candidates batched with vmap, each verified on its match score before it becomes an edge.
+
+:func:`match_pairs` is the general form (any pairs, a prior per pair, and the fitness / RMSE of the
+aligned scan against the submap beside the score): ``jaxslam loops --method search`` and the loop
+verification of :mod:`jaxslam.place.verify` use it with scans in place of keyframes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +24,7 @@ from jaxslam.registration.correlative import (
     likelihood_grid,
 )
 
-__all__ = ["LoopConfig", "loop_candidates", "match_candidates"]
+__all__ = ["LoopConfig", "PairMatches", "loop_candidates", "match_pairs", "match_candidates"]
 
 
 @dataclass(frozen=True)
@@ -35,6 +40,8 @@ class LoopConfig:
         per_query: candidates tried per query (nearest first).
         batch: candidates per vmapped call (static shape).
         min_score: verification threshold on the refined match score.
+        inlier_distance: a scan point within this distance (m) of the submap after alignment is
+            an inlier (the fitness and RMSE of :func:`match_pairs`).
     """
 
     matcher: CorrelativeConfig = field(
@@ -55,6 +62,7 @@ class LoopConfig:
     per_query: int = 2
     batch: int = 16
     min_score: float = 0.55
+    inlier_distance: float = 0.1
 
 
 def loop_candidates(
@@ -85,7 +93,23 @@ def loop_candidates(
 def _match_batch(sub_pts, sub_mask, centers, pts, mask, priors, params, config: LoopConfig):
     def one(sp, sm, c, p, m, pr):
         grid = likelihood_grid(sp, sm, c, params, config.matcher)
-        return correlative_match(grid, p, m, pr, params, config.matcher)
+        res = correlative_match(grid, p, m, pr, params, config.matcher)
+        # fitness / inlier RMSE as Open3D's evaluate_registration: nearest submap point of every
+        # aligned scan point (brute force: a submap is a few thousand points)
+        cs, sn = jnp.cos(res.pose[2]), jnp.sin(res.pose[2])
+        w = p @ jnp.stack([jnp.stack([cs, sn]), jnp.stack([-sn, cs])]) + res.pose[:2]
+        D2 = jnp.sum((w[:, None, :] - sp[None, :, :]) ** 2, -1)
+        d2 = jnp.min(jnp.where(sm[None, :], D2, jnp.inf), 1)
+        tau2 = config.inlier_distance**2
+        inl = m & (d2 < tau2)
+        n_in = jnp.sum(inl)
+        fitness = n_in / jnp.maximum(jnp.sum(m), 1)
+        rmse = jnp.sqrt(jnp.sum(jnp.where(inl, d2, 0.0)) / jnp.maximum(n_in, 1))
+        # the other way: submap points explained by the aligned scan (a scan that sees only part
+        # of a place fits inside a look-alike, the look-alike's other walls do not fit the scan)
+        d2r = jnp.min(jnp.where(m[:, None], D2, jnp.inf), 0)
+        back = jnp.sum(sm & (d2r < tau2)) / jnp.maximum(jnp.sum(sm), 1)
+        return res.pose, res.score, fitness, rmse, back
 
     return jax.vmap(one)(sub_pts, sub_mask, centers, pts, mask, priors)
 
@@ -93,6 +117,92 @@ def _match_batch(sub_pts, sub_mask, centers, pts, mask, priors, params, config: 
 def _place(pose, pts):
     c, s = np.cos(pose[2]), np.sin(pose[2])
     return pts @ np.array([[c, s], [-s, c]]) + pose[:2]
+
+
+class PairMatches(NamedTuple):
+    """Matches of :func:`match_pairs`, one row per pair (NumPy).
+
+    Attributes:
+        relative: (P, 3) pose of the query in the candidate's frame after matching.
+        score: (P,) refined match score (mean likelihood, 0..1).
+        fitness: (P,) fraction of the query's valid points within ``inlier_distance`` of the
+            submap after alignment.
+        rmse: (P,) RMS distance of those inliers, metres.
+        fitness_back: (P,) fraction of the submap's valid points within ``inlier_distance`` of the
+            aligned scan.
+    """
+
+    relative: np.ndarray
+    score: np.ndarray
+    fitness: np.ndarray
+    rmse: np.ndarray
+    fitness_back: np.ndarray
+
+
+def match_pairs(
+    pairs,
+    estimates: np.ndarray,
+    key_points: np.ndarray,
+    key_mask: np.ndarray,
+    params: CorrelativeParams,
+    config: LoopConfig,
+    priors: np.ndarray | None = None,
+) -> PairMatches:
+    """Match the query scan of every ``(query, candidate)`` pair against the candidate's submap.
+
+    The submap is keyframes ``candidate +- submap_half`` placed at ``estimates`` (world frame); the
+    search window is centred on ``priors`` (P, 3), the query's pose in the candidate's frame
+    (default: what ``estimates`` say). No motion prior pulls the match: a loop search must not be
+    drawn to a drifted estimate.
+    """
+    P = len(pairs)
+    dt = np.dtype(params.sigma.dtype)
+    if P == 0:
+        e = np.zeros((0,), dt)
+        return PairMatches(np.zeros((0, 3), dt), e, e, e, e)
+    pairs = np.asarray(pairs, int).reshape(-1, 2)
+    zero = jnp.zeros((), params.sigma.dtype)
+    params = params._replace(prior_translation=zero, prior_rotation=zero)
+    if priors is None:
+        priors = _rel(estimates[pairs[:, 1]].T, estimates[pairs[:, 0]].T).T
+    priors = np.asarray(priors, float).reshape(P, 3)
+    K, N = key_points.shape[:2]
+    h = config.submap_half
+    B = config.batch
+    # the kernel depends on the matcher and the inlier distance only: one compilation serves every
+    # LoopConfig that shares them (the candidate selection fields do not reach it)
+    kernel = LoopConfig(matcher=config.matcher, inlier_distance=config.inlier_distance)
+    out = [[], [], [], [], []]
+    for a in range(0, P, B):
+        chunk = pairs[a : a + B]
+        pri = priors[a : a + B]
+        n = len(chunk)
+        chunk = np.concatenate([chunk, np.repeat(chunk[-1:], B - n, 0)])
+        pri = np.concatenate([pri, np.repeat(pri[-1:], B - n, 0)])
+        sp = np.zeros((B, (2 * h + 1) * N, 2), dt)
+        sm = np.zeros((B, (2 * h + 1) * N), bool)
+        for b, (_, c) in enumerate(chunk):
+            for k, j in enumerate(range(c - h, c + h + 1)):
+                if 0 <= j < K:
+                    sp[b, k * N : (k + 1) * N] = _place(estimates[j], key_points[j])
+                    sm[b, k * N : (k + 1) * N] = key_mask[j]
+        q, c = chunk[:, 0], chunk[:, 1]
+        world_prior = np.stack([_compose(estimates[ci], p) for ci, p in zip(c, pri, strict=True)])
+        res = _match_batch(
+            jnp.asarray(sp),
+            jnp.asarray(sm),
+            jnp.asarray(estimates[c, :2], dt),
+            jnp.asarray(key_points[q], dt),
+            jnp.asarray(key_mask[q]),
+            jnp.asarray(world_prior, dt),
+            params,
+            kernel,
+        )
+        pose = np.asarray(res[0], float)[:n]
+        out[0].append(_rel(estimates[c[:n]].T, pose.T).T)
+        for k in range(1, 5):
+            out[k].append(np.asarray(res[k], float)[:n])
+    return PairMatches(*(np.concatenate(v) for v in out))
 
 
 def match_candidates(
@@ -111,44 +221,18 @@ def match_candidates(
     """
     if not pairs:
         return [], 0
-    zero = jnp.zeros(
-        (), params.sigma.dtype
-    )  # the loop search must not be pulled to the drifted estimate
-    params = params._replace(prior_translation=zero, prior_rotation=zero)
-    K, N = key_points.shape[:2]
-    h = config.submap_half
-    B = config.batch
-    accepted = []
-    for a in range(0, len(pairs), B):
-        chunk = pairs[a : a + B]
-        n = len(chunk)
-        chunk = chunk + [chunk[-1]] * (B - n)
-        sp = np.zeros((B, (2 * h + 1) * N, 2))
-        sm = np.zeros((B, (2 * h + 1) * N), bool)
-        for b, (_, c) in enumerate(chunk):
-            for k, j in enumerate(range(c - h, c + h + 1)):
-                if 0 <= j < K:
-                    sp[b, k * N : (k + 1) * N] = _place(estimates[j], key_points[j])
-                    sm[b, k * N : (k + 1) * N] = key_mask[j]
-        q = np.array([p[0] for p in chunk])
-        c = np.array([p[1] for p in chunk])
-        res = _match_batch(
-            jnp.asarray(sp),
-            jnp.asarray(sm),
-            jnp.asarray(estimates[c, :2]),
-            jnp.asarray(key_points[q]),
-            jnp.asarray(key_mask[q]),
-            jnp.asarray(estimates[q]),
-            params,
-            config,
-        )
-        poses, scores = np.asarray(res.pose), np.asarray(res.score)
-        for b in range(n):
-            if scores[b] >= config.min_score:
-                accepted.append(
-                    (int(q[b]), int(c[b]), _rel(estimates[c[b]], poses[b]), float(scores[b]))
-                )
+    res = match_pairs(pairs, estimates, key_points, key_mask, params, config)
+    accepted = [
+        (int(q), int(c), res.relative[k], float(res.score[k]))
+        for k, (q, c) in enumerate(pairs)
+        if res.score[k] >= config.min_score
+    ]
     return accepted, len(pairs)
+
+
+def _compose(a, b):
+    c, s = np.cos(a[2]), np.sin(a[2])
+    return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
 
 
 def _rel(a, b):

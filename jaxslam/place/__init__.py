@@ -5,7 +5,11 @@
 - :mod:`~jaxslam.place.features`: rotation-invariant 2D / 3D scan features and pair features (JAX).
 - :mod:`~jaxslam.place.adaboost`: the AdaBoost (decision stump) loop classifier, host side (sklearn).
 - :mod:`~jaxslam.place.evaluate`: PR / F1-max, ROC and detection at 0 % false alarm against poses.
-- :mod:`~jaxslam.place.loops`: whole-log loop detection with either method (used by ``jaxslam loops``).
+- :mod:`~jaxslam.place.loops`: whole-log loop detection with any method, verified on request
+  (:func:`~jaxslam.place.loops.detect_loops`, used by ``jaxslam loops``).
+- :mod:`~jaxslam.place.verify`: laser odometry, the correlative loop search, and the verification
+  of candidates (registration, fitness / RMSE, pairwise consistency, short-loop heading check).
+- :mod:`~jaxslam.place.protocol`: the AdaBoost cross-validation protocols (pair-level, scan-disjoint).
 """
 
 from __future__ import annotations

@@ -9,7 +9,11 @@ Two protocols, as in the papers:
   among their allowed candidates (``j < i - exclude_recent``).
 - **Pair classification (AdaBoost)**: every evaluated pair has a score (higher = more likely a
   loop) and a label (``||p_i - p_j|| < gt_dist``); ROC curve, and the detection rate at 0 % false
-  alarm, i.e. the fraction of positives that score above every negative.
+  alarm, i.e. the fraction of positives that score above every negative (ROC, average precision
+  and the PR curve from :mod:`sklearn.metrics`).
+- **Accepted loops** (:func:`accepted_loop_metrics`, verified loops): precision, recall and F1 of
+  the set of accepted ``(query, match)`` rows; recall's denominator is the retrieval protocol's
+  (queries that have a true revisit among their allowed candidates).
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
+from sklearn import metrics as skm
 
 __all__ = [
     "PRCurve",
@@ -26,6 +31,8 @@ __all__ = [
     "detection_at_zero_fa",
     "pair_labels",
     "precision_recall_pairs",
+    "LoopMetrics",
+    "accepted_loop_metrics",
 ]
 
 
@@ -116,20 +123,22 @@ def pair_labels(poses: np.ndarray, pairs: np.ndarray, gt_dist: float) -> np.ndar
 def roc_curve(scores: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """ROC of pair scores (higher = loop): ``(fpr, tpr, thresholds)``, starting at (0, 0).
 
-    Thresholds are the distinct scores in decreasing order; a pair is a detection when
-    ``score >= threshold`` (the first threshold is +inf: nothing detected).
+    :func:`sklearn.metrics.roc_curve` with every threshold kept: thresholds are the distinct
+    scores in decreasing order; a pair is a detection when ``score >= threshold`` (the first
+    threshold is +inf: nothing detected). A class with no member gives rates of 0.
     """
     scores = np.asarray(scores, float)
     labels = np.asarray(labels, bool)
-    order = np.argsort(-scores, kind="stable")
-    s, y = scores[order], labels[order]
-    tp = np.cumsum(y)
-    fp = np.cumsum(~y)
-    last = np.r_[s[1:] != s[:-1], True] if s.size else np.zeros(0, bool)
-    P, N = max(int(y.sum()), 1), max(int((~y).sum()), 1)
-    tpr = np.r_[0.0, tp[last] / P]
-    fpr = np.r_[0.0, fp[last] / N]
-    return fpr, tpr, np.r_[np.inf, s[last]]
+    if scores.size == 0:
+        return np.zeros(1), np.zeros(1), np.array([np.inf])
+    if labels.all() or not labels.any():  # sklearn warns and returns NaN rates for one class
+        s = np.unique(scores)[::-1]
+        ones = np.r_[0.0, np.ones(s.size)]
+        zeros = np.zeros(s.size + 1)
+        tpr, fpr = (ones, zeros) if labels.all() else (zeros, ones)
+        return fpr, tpr, np.r_[np.inf, s]
+    fpr, tpr, thr = skm.roc_curve(labels, scores, drop_intermediate=False)
+    return fpr, tpr, thr
 
 
 def detection_at_zero_fa(scores: np.ndarray, labels: np.ndarray) -> float:
@@ -145,18 +154,64 @@ def detection_at_zero_fa(scores: np.ndarray, labels: np.ndarray) -> float:
 
 
 def precision_recall_pairs(scores: np.ndarray, labels: np.ndarray) -> tuple[float, float]:
-    """(F1-max, average precision) of pair scores (higher = loop)."""
+    """(F1-max, average precision) of pair scores (higher = loop), by :mod:`sklearn.metrics`."""
     scores = np.asarray(scores, float)
     labels = np.asarray(labels, bool)
-    order = np.argsort(-scores, kind="stable")
-    s, y = scores[order], labels[order]
-    tp = np.cumsum(y)
-    fp = np.cumsum(~y)
-    last = np.r_[s[1:] != s[:-1], True] if s.size else np.zeros(0, bool)
-    tp, fp = tp[last], fp[last]
-    P = max(int(y.sum()), 1)
-    prec = tp / np.maximum(tp + fp, 1)
-    rec = tp / P
-    f1 = np.where(tp > 0, 2 * prec * rec / np.maximum(prec + rec, 1e-300), 0.0)
-    ap = float(np.sum(np.diff(np.r_[0.0, rec]) * prec))
-    return float(f1.max()) if f1.size else 0.0, ap
+    if not labels.any():
+        return 0.0, 0.0
+    prec, rec, _ = skm.precision_recall_curve(labels, scores)
+    f1 = np.where(prec + rec > 0, 2 * prec * rec / np.maximum(prec + rec, 1e-300), 0.0)
+    return float(f1.max()), float(skm.average_precision_score(labels, scores))
+
+
+class LoopMetrics(NamedTuple):
+    """Precision / recall / F1 of a set of accepted loops (see the module doc).
+
+    Attributes:
+        accepted: loops accepted; correct: those within ``gt_dist`` by the reference poses.
+        queries_with_revisit: recall's denominator.
+    """
+
+    precision: float
+    recall: float
+    f1: float
+    accepted: int
+    correct: int
+    queries_with_revisit: int
+
+    def summary(self) -> dict:
+        return {
+            "precision": self.precision,
+            "recall": self.recall,
+            "f1": self.f1,
+            "accepted": self.accepted,
+            "accepted_correct": self.correct,
+            "queries_with_revisit": self.queries_with_revisit,
+        }
+
+
+def accepted_loop_metrics(
+    query: np.ndarray,
+    match: np.ndarray,
+    accepted: np.ndarray,
+    poses: np.ndarray,
+    gt_dist: float,
+    exclude_recent: int,
+) -> LoopMetrics:
+    """Precision, recall and F1 of the accepted rows ``(query, match)`` (one row per query).
+
+    A loop is right when the two scans lie within ``gt_dist`` m by ``poses`` (reference);
+    precision = right / accepted (1 when nothing is accepted, as
+    ``sklearn.metrics.precision_score(zero_division=1)``), recall = right / queries that have
+    some scan ``j < i - exclude_recent`` within ``gt_dist``.
+    """
+    query, match = np.asarray(query, int), np.asarray(match, int)
+    accepted = np.asarray(accepted, bool)
+    xy = np.asarray(poses)[:, :2]
+    right = np.linalg.norm(xy[query] - xy[match], axis=1) < gt_dist
+    n_acc, n_ok = int(accepted.sum()), int((accepted & right).sum())
+    n_pos = int(revisit_mask(poses, gt_dist, exclude_recent).sum())
+    p = n_ok / n_acc if n_acc else 1.0
+    r = n_ok / n_pos if n_pos else 0.0
+    f1 = 2 * p * r / (p + r) if n_ok else 0.0
+    return LoopMetrics(p, r, f1, n_acc, n_ok, n_pos)

@@ -6,10 +6,14 @@ return NumPy results for the CLI, the notebook and the benchmark:
 - :func:`scancontext_loops`: descriptors (vmap) + ring-key retrieval + exact distance (one jit).
 - :func:`train_adaboost`: pair sampling on training logs, 2D features (JAX), AdaBoost (sklearn).
 - :func:`adaboost_loops`: every allowed pair of a log scored by the classifier; best match per query.
+- :func:`detect_loops`: a whole log with any method (scancontext, adaboost, the correlative
+  search), verified on request (:mod:`jaxslam.place.verify`), evaluated against the reference
+  poses (what ``jaxslam loops`` runs).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import NamedTuple
 
@@ -17,8 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxslam.errors import ConfigError
+from jaxslam.place import evaluate as E
 from jaxslam.place import features as F
 from jaxslam.place import scancontext as sc
+from jaxslam.place import verify as V
 from jaxslam.place.adaboost import LoopClassifier, all_pairs, sample_pairs, train_loop_classifier
 
 __all__ = [
@@ -27,6 +34,9 @@ __all__ = [
     "train_adaboost",
     "adaboost_loops",
     "pair_matrix_features",
+    "LoopOptions",
+    "LoopDetection",
+    "detect_loops",
 ]
 
 
@@ -151,3 +161,226 @@ def adaboost_loops(
 @partial(jax.jit, static_argnums=2)
 def _pair_distance(a, b, cfg):
     return jax.vmap(sc.distance, in_axes=(0, 0, None))(a, b, cfg)
+
+
+# -- whole-log detection + verification + evaluation (what ``jaxslam loops`` runs) -------------
+
+METHODS = ("scancontext", "adaboost", "search")
+
+
+@dataclass(frozen=True)
+class LoopOptions:
+    """Options of :func:`detect_loops` (the ``jaxslam loops`` flags).
+
+    Attributes:
+        method: ``"scancontext"``, ``"adaboost"`` or ``"search"``.
+        verify: register and check every candidate (:mod:`jaxslam.place.verify`); None = on for
+            ``search`` only (the search is a registration: without the checks it accepts on the
+            match score ``search.loop.min_score``).
+        gt_dist: a loop is right when its scans lie within this many metres (reference poses).
+        exclude_recent: scans before a query it may not match.
+        threshold: descriptor acceptance (scancontext: distance below, default 0.3; adaboost:
+            probability at or above, default 0.5); with ``verify`` a pre-filter that is off
+            unless given.
+        max_range: descriptor / feature radius, m.
+        num_candidates, fast: Scan Context retrieval.
+        stride, n_estimators, train: AdaBoost (every k-th scan; stumps; training logs as
+            ``(ranges, angles, poses)``).
+        search, verify_config, odometry: configurations of the search, the verification and the
+            laser odometry.
+    """
+
+    method: str = "scancontext"
+    verify: bool | None = None
+    gt_dist: float = 3.0
+    exclude_recent: int = 50
+    threshold: float | None = None
+    max_range: float = 20.0
+    num_candidates: int = 10
+    fast: bool = False
+    stride: int = 1
+    n_estimators: int = 100
+    train: tuple = ()
+    search: V.SearchConfig = field(default_factory=V.SearchConfig)
+    verify_config: V.VerifyConfig = field(default_factory=V.VerifyConfig)
+    odometry: V.OdometryConfig = field(default_factory=V.OdometryConfig)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {METHODS}, got {self.method!r}")
+        if self.gt_dist <= 0 or self.exclude_recent < 0 or self.stride < 1 or self.max_range <= 0:
+            raise ConfigError("need gt_dist > 0, exclude_recent >= 0, stride >= 1, max_range > 0")
+
+    @property
+    def verifying(self) -> bool:
+        return self.method == "search" if self.verify is None else bool(self.verify)
+
+
+class LoopDetection(NamedTuple):
+    """What :func:`detect_loops` found: one row per query that had a candidate (NumPy).
+
+    Attributes:
+        query, match, score, yaw, accepted: the rows (``score`` as :class:`LoopResult`; for the
+            search the match score, higher is closer; ``yaw`` the prior's heading, for the
+            search the matched heading).
+        relative: (Q, 3) verified pose of the query in the match's frame; NaN where not accepted
+            or not verified.
+        fitness, rmse: (Q,) the registration's figures (NaN when not verified).
+        metrics: precision / recall / F1 of the accepted rows against the reference poses.
+        pr: per-query PR curve of the detection scores (scancontext, adaboost), else None.
+        roc: ``(fpr, tpr, detection_at_zero_fa)`` of the AdaBoost pairs, else None.
+        info: further summary entries (method, thresholds, timings, ...).
+    """
+
+    query: np.ndarray
+    match: np.ndarray
+    score: np.ndarray
+    yaw: np.ndarray
+    accepted: np.ndarray
+    relative: np.ndarray
+    fitness: np.ndarray
+    rmse: np.ndarray
+    metrics: E.LoopMetrics
+    pr: E.PRCurve | None
+    roc: tuple | None
+    info: dict
+
+    def summary(self) -> dict:
+        out = dict(self.info)
+        out.update(self.metrics.summary())
+        out["recall_denominator"] = "queries with a scan j < i - exclude_recent within gt_dist m"
+        out["queries"] = len(self.query)
+        return out
+
+    def csv_rows(self):
+        """``query,match,score,yaw_rad,accepted,dx,dy,dtheta`` rows (strings); dx.. empty unless
+        accepted and verified."""
+        for k in range(len(self.query)):
+            rel = self.relative[k]
+            ok = bool(self.accepted[k]) and np.all(np.isfinite(rel))
+            pose = [f"{v:.6f}" for v in rel] if ok else ["", "", ""]
+            yield [
+                str(int(self.query[k])), str(int(self.match[k])), f"{float(self.score[k]):.6f}",
+                f"{float(self.yaw[k]):.6f}", str(int(bool(self.accepted[k]))), *pose,
+            ]  # fmt: skip
+
+
+def detect_loops(log, options: LoopOptions = LoopOptions()) -> LoopDetection:
+    """Loop detection over a CARMEN log (:class:`jaxslam.io.carmen.CarmenLog`), verified on request.
+
+    The log's own poses are the reference only (corrected logs): they are never an input. The
+    search and the verification place scans by :func:`jaxslam.place.verify.laser_odometry`.
+    """
+    import time
+
+    from jaxslam.io.carmen import scans_to_points
+
+    o = options
+    t0 = time.perf_counter()
+    poses = np.asarray(log.poses)
+    T = len(log)
+    info = {
+        "method": o.method,
+        "scans": T,
+        "gt_dist_m": o.gt_dist,
+        "exclude_recent": o.exclude_recent,
+        "verified": o.verifying,
+    }
+    pts, mask = scans_to_points(log, max_range=o.max_range)
+    odo = None
+    if o.verifying or o.method == "search":
+        ts = time.perf_counter()
+        opts, omask = scans_to_points(log, max_range=80.0)  # every return (the sensor's range)
+        odo, _ = V.laser_odometry(opts, omask, o.odometry)
+        info["odometry"] = "scan-to-scan correlative laser odometry (no wheel odometry)"
+        info["odometry_time_s"] = time.perf_counter() - ts
+    pr = roc = None
+    td = time.perf_counter()
+    if o.method == "scancontext":
+        thr = 0.3 if o.threshold is None else o.threshold
+        cfg = sc.ScanContextConfig.for_2d(
+            o.max_range, exclude_recent=o.exclude_recent, num_candidates=o.num_candidates,
+            fast=o.fast,
+        )  # fmt: skip
+        spts, smask = scans_to_points(log, max_range=max(o.max_range, 40.0))
+        res = scancontext_loops(spts, smask, cfg, thr)
+        full_match, full_score = np.full(T, -1), np.ones(T)
+        full_match[res.query], full_score[res.query] = res.match, res.score
+        pr = E.loop_pr_curve(full_match, full_score, poses, o.gt_dist, o.exclude_recent)
+        prefilter = res.accepted if (not o.verifying or o.threshold is not None) else None
+        info.update(threshold=thr, f1_max=pr.f1_max, threshold_at_f1_max=pr.threshold_at_f1_max,
+                    detection_at_zero_fa=pr.recall_at_precision_1,
+                    detection_at_zero_fa_protocol="recall at 100 % precision of per-query best "
+                    "matches")  # fmt: skip
+    elif o.method == "adaboost":
+        thr = 0.5 if o.threshold is None else o.threshold
+        fcfg = F.FeatureConfig(max_range=max(o.max_range, 30.0), hist_max=max(o.max_range, 30.0))
+        if not o.train:
+            raise ConfigError("adaboost needs training logs (options.train)")
+        clf = train_adaboost(list(o.train), fcfg, gt_dist=o.gt_dist,
+                             exclude_recent=o.exclude_recent, n_estimators=o.n_estimators)  # fmt: skip
+        res, pairs, prob = adaboost_loops(
+            clf, log.ranges, log.angles, fcfg, exclude_recent=o.exclude_recent, threshold=thr,
+            stride=o.stride,
+        )  # fmt: skip
+        labels = E.pair_labels(poses, pairs, o.gt_dist)
+        fpr, tpr, _ = E.roc_curve(prob, labels)
+        d0 = E.detection_at_zero_fa(prob, labels)
+        roc = (fpr, tpr, d0)
+        full_match, full_score = np.full(T, -1), np.zeros(T)
+        full_match[res.query], full_score[res.query] = res.match, res.score
+        valid = np.zeros(T, bool)
+        valid[np.arange(0, T, o.stride)] = True
+        pr = E.loop_pr_curve(full_match, full_score, poses, o.gt_dist, o.exclude_recent,
+                             lower_is_better=False, valid=valid)  # fmt: skip
+        f1_pairs, ap = E.precision_recall_pairs(prob, labels)
+        prefilter = res.accepted if (not o.verifying or o.threshold is not None) else None
+        info.update(threshold=thr, f1_max=pr.f1_max, detection_at_zero_fa=d0,
+                    detection_at_zero_fa_protocol="pair ROC: positives scoring above every "
+                    "negative pair", roc_auc=float(np.trapezoid(tpr, fpr)), pair_f1_max=f1_pairs,
+                    pair_average_precision=ap, positive_pairs=int(labels.sum()),
+                    weak_classifiers=clf.num_weak, top_features=clf.top_features(5))  # fmt: skip
+    else:
+        scfg = o.search
+        if scfg.loop.min_separation != o.exclude_recent:
+            scfg = replace(scfg, loop=replace(scfg.loop, min_separation=o.exclude_recent))
+        if o.verifying:
+            scfg = replace(scfg, verify=o.verify_config)
+        sres = V.search_loops(pts, mask, odo, scfg)
+        v = sres.verification
+        accepted = v.consistent if o.verifying else v.score >= scfg.loop.min_score
+        info.update(search_radius_m=scfg.loop.radius, pairs_evaluated=sres.pairs_evaluated,
+                    detection_time_s=time.perf_counter() - td)  # fmt: skip
+        rel = np.where(accepted[:, None], v.relative, np.nan)
+        metrics = E.accepted_loop_metrics(sres.query, sres.match, accepted, poses, o.gt_dist,
+                                          o.exclude_recent)  # fmt: skip
+        if o.verifying:
+            info.update(registered=int(v.registered.sum()))
+        info["time_s"] = time.perf_counter() - t0
+        nan = np.full(len(sres.query), np.nan)
+        return LoopDetection(sres.query, sres.match, v.score, v.relative[:, 2], accepted, rel,
+                             v.fitness if o.verifying else nan, v.rmse if o.verifying else nan,
+                             metrics, None, None, info)  # fmt: skip
+    info.update(pairs_evaluated=res.pairs_evaluated, detection_time_s=time.perf_counter() - td)
+    Q = len(res.query)
+    rel = np.full((Q, 3), np.nan)
+    fit, rmse = np.full(Q, np.nan), np.full(Q, np.nan)
+    accepted = np.asarray(res.accepted, bool)
+    if o.verifying:
+        tv = time.perf_counter()
+        cand = np.ones(Q, bool) if prefilter is None else np.asarray(prefilter, bool)
+        idx = np.flatnonzero(cand)
+        priors = np.stack([np.zeros(idx.size), np.zeros(idx.size), res.yaw[idx]], -1)
+        ver = V.verify_loops(res.query[idx], res.match[idx], priors, pts, mask, odo,
+                             o.verify_config)  # fmt: skip
+        accepted = np.zeros(Q, bool)
+        accepted[idx] = ver.consistent
+        rel[idx] = np.where(ver.consistent[:, None], ver.relative, np.nan)
+        fit[idx], rmse[idx] = ver.fitness, ver.rmse
+        info.update(verified_candidates=int(idx.size), registered=int(ver.registered.sum()),
+                    verify_time_s=time.perf_counter() - tv)  # fmt: skip
+    metrics = E.accepted_loop_metrics(res.query, res.match, accepted, poses, o.gt_dist,
+                                      o.exclude_recent)  # fmt: skip
+    info["time_s"] = time.perf_counter() - t0
+    return LoopDetection(res.query, res.match, res.score, res.yaw, accepted, rel, fit, rmse,
+                         metrics, pr, roc, info)  # fmt: skip

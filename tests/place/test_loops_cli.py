@@ -22,11 +22,26 @@ def test_loops_scancontext(tmp_path, data_file):
     data_file("lidar", "carmen2d", "aces-corrected.log.gz")
     out = tmp_path / "sc"
     assert (
-        main(["loops", "aces", "--out", str(out), "--max-scans", "300", "--exclude-recent", "30"])
+        main(
+            [
+                "loops",
+                "aces",
+                "--out",
+                str(out),
+                "--max-scans",
+                "300",
+                "--exclude-recent",
+                "30",
+                "--gt-dist",
+                "2",
+            ]
+        )
         == 0
     )
     rows, summ = _read(out)
-    assert list(rows[0]) == ["query", "match", "score", "yaw_rad", "accepted"]
+    cols = ["query", "match", "score", "yaw_rad", "accepted", "dx", "dy", "dtheta"]
+    assert list(rows[0]) == cols
+    assert all(r["dx"] == r["dy"] == r["dtheta"] == "" for r in rows)  # not verified
     assert int(rows[0]["query"]) == 31 and len(rows) == 300 - 31
     q = np.array([int(r["query"]) for r in rows])
     m = np.array([int(r["match"]) for r in rows])
@@ -77,6 +92,8 @@ def test_loops_adaboost(tmp_path, data_file):
         "20",
         "--stride",
         "3",
+        "--gt-dist",
+        "2",
     ]
     assert main(args) == 0
     rows, summ = _read(out)
