@@ -20,8 +20,12 @@ import pytest
 
 jax.config.update("jax_enable_x64", True)
 jax.config.update("jax_platforms", "cpu")
-_cache = Path(__file__).resolve().parent.parent / ".jax_cache"
-jax.config.update("jax_compilation_cache_dir", str(_cache))
+# JAX_COMPILATION_CACHE_DIR, when set, points the cache elsewhere (an empty folder measures a
+# fresh clone's compile times without deleting the local cache)
+_cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(
+    Path(__file__).resolve().parent.parent / ".jax_cache"
+)
+jax.config.update("jax_compilation_cache_dir", _cache)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -72,3 +76,49 @@ def ctrl_c_at_update(monkeypatch):
         return calls
 
     return install
+
+
+# Scopes that take longest (a minute or more of CPU, mostly XLA compilation), longest first. A
+# parallel run (`-n 2 --dist loadscope`) hands scopes to the workers in this order, so the long
+# ones start first and short ones fill in at the end, instead of a long notebook starting last
+# and running alone (xdist's default order, most tests first, puts one-test scopes such as the
+# notebooks at the end; `pytest_configure` below turns it off). Order only: it changes no result.
+_LONG_SCOPES = (
+    "tests/test_notebooks.py::TestNotebook_ekf_slam",
+    "tests/registration/test_neighbors.py",
+    "tests/posegraph/test_solver.py",
+    "tests/test_notebooks.py::TestNotebook_tracking",
+    "tests/registration/test_real_data.py",
+    "tests/registration/test_icp_synthetic.py",
+    "tests/pipelines/test_ekf_monte_carlo.py",
+    "tests/tracking/test_etphd.py",
+    "tests/tracking/test_gmphd.py",
+    "tests/pipelines/test_robot.py",
+    "tests/test_notebooks.py::TestNotebook_robot",
+    "tests/test_notebooks.py::TestNotebook_pose_graph",
+    "tests/test_notebooks.py::TestNotebook_loop_closure",
+    "tests/registration/test_pcrnet.py",
+    "tests/posegraph/test_implicit_batch.py",
+    "tests/posegraph/test_outliers.py",
+    "tests/pipelines/test_slam.py",
+    "tests/cli/test_ekf_cli.py",
+    "tests/tracking/test_cli.py",
+)
+
+
+def pytest_configure(config):
+    if getattr(config.option, "dist", "no") == "loadscope":
+        config.option.loadscopereorder = False  # keep the order of pytest_collection_modifyitems
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {s: i for i, s in enumerate(_LONG_SCOPES)}
+
+    def key(item):
+        nodeid = item.nodeid
+        for scope in (nodeid.rsplit("::", 1)[0], nodeid.split("::", 1)[0]):
+            if scope in rank:
+                return rank[scope]
+        return len(rank)
+
+    items.sort(key=key)  # stable: within a scope and among the rest, the collection order

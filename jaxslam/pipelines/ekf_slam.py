@@ -342,6 +342,33 @@ def innovation_nll(
     return jnp.mean(jax.vmap(one)(sims))
 
 
+def _gradient_by_forward_mode(f: Callable) -> Callable:
+    """``f`` (a scalar function of a short parameter vector) whose reverse-mode derivative is
+    computed in forward mode, one tangent per parameter.
+
+    Why: the optimiser below asks for ``value_and_grad``, i.e. reverse mode, which through the
+    EKF's scans over steps and landmarks stores a covariance per landmark update and compiles a
+    transposed program; with four parameters, four tangents carried along the forward pass give
+    the same gradient (to rounding), run no slower, and compile in about half the time (the
+    L-BFGS step holds three copies of the gradient: its own and two in the line search).
+    """
+
+    @jax.custom_vjp
+    def g(th):
+        return f(th)
+
+    def fwd(th):
+        basis = jnp.eye(th.shape[0], dtype=th.dtype)
+        vals, tangents = jax.vmap(lambda v: jax.jvp(f, (th,), (v,)))(basis)
+        return vals[0], tangents
+
+    def bwd(tangents, ct):
+        return (ct * tangents,)
+
+    g.defvjp(fwd, bwd)
+    return g
+
+
 class TuneResult(NamedTuple):
     """Result of :func:`tune_noise`: tuned standard deviations and the loss history."""
 
@@ -366,6 +393,8 @@ def tune_noise(
     Args:
         sims: a batch of simulated runs (leading axis).
         q0, s0: initial standard deviations.
+        config: filter configuration; default ``default_config(scenario, gate=1e6, block=1)``
+            (a relaxed gate, see :func:`innovation_nll`).
         steps: optimiser iterations.
         method: "lbfgs" (optax L-BFGS with zoom line search; converges in tens of iterations) or
             "adam" (with ``learning_rate``).
@@ -376,14 +405,18 @@ def tune_noise(
         raise ConfigError(f"tune_noise: steps must be >= 1, got {steps}")
     if method not in ("lbfgs", "adam"):
         raise ConfigError(f"tune_noise: method must be 'lbfgs' or 'adam', got {method!r}")
-    config = config or default_config(scenario, gate=1e6)
+    # one measurement update per pass over P (block=1): for the forward-mode gradient below
+    # measured faster to compile and to run than the Monte Carlo's block=2 (same numbers, to
+    # rounding)
+    config = config or default_config(scenario, gate=1e6, block=1)
     dtype = sims.z.dtype
     theta = jnp.concatenate([jnp.log(jnp.asarray(q0, dtype)), jnp.log(jnp.asarray(s0, dtype))])
     nq = len(q0)
 
-    def loss(th):
+    def nll(th):
         return innovation_nll(th[:nq], th[nq:], sims, scenario, config)
 
+    loss = _gradient_by_forward_mode(nll)
     opt = optax.lbfgs() if method == "lbfgs" else optax.adam(learning_rate)
     value_and_grad = (
         optax.value_and_grad_from_state(loss) if method == "lbfgs" else jax.value_and_grad(loss)

@@ -7,6 +7,7 @@ measurements over capacity are counted in ``n_dropped``, not silently lost.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -145,6 +146,9 @@ def _scan_measurements(key, x, alive, model: PHDParams, config: MeasurementConfi
     return Z, Zm, src.astype(jnp.int32), (dropped + over).astype(jnp.int32)
 
 
+# jitted: run eagerly, the vmapped draws (Poisson loops, argsort) dispatch op by op and cost more
+# than their compilation
+@functools.partial(jax.jit, static_argnames="config")
 def simulate_measurements(
     key: Key,
     truth: Float[Array, "T N 4"],
@@ -249,6 +253,7 @@ def _ray_circles(angles, centres, radius, max_range):
     return jnp.where(jnp.isfinite(t), t, max_range + 1.0), j, u
 
 
+@functools.partial(jax.jit, static_argnames=("config", "dtype"))
 def simulate_laser(key: Key, config: LaserConfig = LaserConfig(), dtype=jnp.float32) -> Scenario:
     """Ray-cast scans of the two people plus uniform clutter.
 

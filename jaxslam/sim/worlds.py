@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -99,6 +100,9 @@ class SimRun(NamedTuple):
     landmarks: Float[Array, "N 2"]
 
 
+# jitted (one program per scenario and dtype): run eagerly, every op of the simulation and each
+# op of a vmapped call compiles on its own (about 60 small programs)
+@functools.partial(jax.jit, static_argnames=("scenario", "dtype"))
 def simulate(
     key: Key, scenario: CloisterScenario = CloisterScenario(), dtype=jnp.float64
 ) -> SimRun:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -45,7 +46,7 @@ from jaxslam.tracking.gmphd import (
 from jaxslam.tracking.mixture import GaussianMixture
 from jaxslam.tracking.partition import PartitionConfig, Partitions, distance_partitions
 
-__all__ = ["ETPHDConfig", "occlusion_pd", "update_terms", "update", "step", "run"]
+__all__ = ["ETPHDConfig", "ETUpdateResult", "occlusion_pd", "update_terms", "update", "step", "run"]
 
 
 @dataclass(frozen=True)
@@ -200,6 +201,24 @@ def update_terms(
     return logw, zbar, n, loglik, parts
 
 
+class ETUpdateResult(NamedTuple):
+    """Result of the extended-target :func:`update` (unpacks as the 5-tuple it replaces).
+
+    Attributes:
+        posterior: the updated, pruned, merged and capped mixture.
+        loglik: the scan's log-likelihood (see :func:`update_terms`).
+        partitions: the measurement partitions used.
+        prune_overflow: pruned survivors beyond ``config.merge_capacity`` (left out of merging).
+        cap_dropped: merged components beyond ``config.max_components``.
+    """
+
+    posterior: GaussianMixture
+    loglik: Float[Array, ""]
+    partitions: Partitions
+    prune_overflow: Int[Array, ""]
+    cap_dropped: Int[Array, ""]
+
+
 def update(
     pred: GaussianMixture,
     Z: Float[Array, "M d"],
@@ -207,15 +226,15 @@ def update(
     params: PHDParams,
     config: ETPHDConfig,
     p_detect: Float[Array, " J"] | None = None,
-) -> tuple[GaussianMixture, Float[Array, ""], Partitions, Int[Array, ""], Int[Array, ""]]:
+) -> ETUpdateResult:
     """Extended-target PHD update (``update_terms``), then prune/merge/cap.
 
     Returns:
-        (posterior, loglik, partitions, prune_overflow, cap_dropped).
+        :class:`ETUpdateResult` (posterior, loglik, partitions, prune_overflow, cap_dropped).
     """
     logw, zbar, n, loglik, parts = update_terms(pred, Z, Zmask, params, config, p_detect)
     mix, po, cd = finalize(pred, jnp.exp(logw), zbar, n, params, config)
-    return mix, loglik, parts, po, cd
+    return ETUpdateResult(mix, loglik, parts, po, cd)
 
 
 def step(
@@ -239,18 +258,19 @@ def step(
             config.extract_threshold,
         )
         pd = params.p_detect + params.occlusion * (pd_occ - params.p_detect)
-    mix, loglik, parts, po, cd = update(pred, Z, Zmask, params, config, pd)
+    up = update(pred, Z, Zmask, params, config, pd)
+    parts = up.partitions
     info = phd_info(
-        mix,
-        loglik,
-        po,
-        cd,
+        up.posterior,
+        up.loglik,
+        up.prune_overflow,
+        up.cap_dropped,
         config,
         n_part=jnp.sum(parts.part_mask),
         part_over=parts.overflow,
         split_over=parts.split_overflow,
     )
-    return mix, info
+    return up.posterior, info
 
 
 @partial(jax.jit, static_argnames=("config",))

@@ -32,6 +32,7 @@ __all__ = [
     "PHDParams",
     "PHDConfig",
     "PHDInfo",
+    "UpdateResult",
     "cv_model",
     "vo_ma_params",
     "init",
@@ -139,6 +140,22 @@ class PHDConfig:
             raise ConfigError(f"merge_rule must be 'table2' or 'running', got {self.merge_rule!r}")
         if not self.gate > 0:
             raise ConfigError(f"gate must be > 0 (inf: no gate), got {self.gate}")
+
+
+class UpdateResult(NamedTuple):
+    """Result of the point-target :func:`update` (unpacks as the 4-tuple it replaces).
+
+    Attributes:
+        posterior: the updated, pruned, merged and capped mixture.
+        loglik: the scan's log-likelihood (see :func:`update`).
+        prune_overflow: pruned survivors beyond ``config.merge_capacity`` (left out of merging).
+        cap_dropped: merged components beyond ``config.max_components``.
+    """
+
+    posterior: GaussianMixture
+    loglik: Float[Array, ""]
+    prune_overflow: Int[Array, ""]
+    cap_dropped: Int[Array, ""]
 
 
 class PHDInfo(NamedTuple):
@@ -479,7 +496,7 @@ def update(
     config: PHDConfig,
     p_detect: Float[Array, " J"] | None = None,
     persist: Bool[Array, " J"] | None = None,
-) -> tuple[GaussianMixture, Float[Array, ""], Int[Array, ""], Int[Array, ""]]:
+) -> UpdateResult:
     """Point-target PHD update (Vo & Ma Table I, steps 3-4) followed by prune/merge/cap.
 
     Args:
@@ -490,7 +507,7 @@ def update(
             ``config.birth_missed_detection`` is False.
 
     Returns:
-        (posterior, loglik, prune_overflow, cap_dropped). ``loglik`` is
+        :class:`UpdateResult` (posterior, loglik, prune_overflow, cap_dropped). ``loglik`` is
         ``-lambda - sum_j pD_j w_j + sum_z log(kappa + sum_j pD_j w_j q_j(z))``.
     """
     dtype = pred.weights.dtype
@@ -524,7 +541,7 @@ def update(
     row, comp, wsel, total, loglik = sel
     ones = jnp.ones(Z.shape[0], dtype)
     mix, po, cd = _finalize_selected(pred, row, comp, wsel, total, Z, ones, params, config)
-    return mix, loglik, po, cd
+    return UpdateResult(mix, loglik, po, cd)
 
 
 _SMALL_MIXTURE = 32  # slots of the small-mixture path of the point update (see update)
@@ -596,8 +613,9 @@ def step(
         J, B = state.weights.shape[0], params.birth_weights.shape[0]
         slot = jnp.arange(pred.weights.shape[0])
         persist = (slot < J) | (slot >= J + B)
-    mix, loglik, po, cd = update(pred, Z, Zmask, params, config, persist=persist)
-    return mix, phd_info(mix, loglik, po, cd, config)
+    up = update(pred, Z, Zmask, params, config, persist=persist)
+    info = phd_info(up.posterior, up.loglik, up.prune_overflow, up.cap_dropped, config)
+    return up.posterior, info
 
 
 @partial(jax.jit, static_argnames=("config",))

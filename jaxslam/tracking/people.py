@@ -422,16 +422,19 @@ def step(
     pred = pred._replace(mask=pred.mask & (pred.weights > 0))
     pd = detection_probability(pred, p, sensor, world, config)
     if config.extended:
-        post, loglik, parts, po, cd = etphd.update(pred, Z, Zmask, p, config.phd, pd)
+        up = etphd.update(pred, Z, Zmask, p, config.phd, pd)
+        parts = up.partitions
         info = gmphd.phd_info(
-            post, loglik, po, cd, config.phd,
+            up.posterior, up.loglik, up.prune_overflow, up.cap_dropped, config.phd,
             n_part=jnp.sum(parts.part_mask), part_over=parts.overflow,
             split_over=parts.split_overflow,
         )  # fmt: skip
     else:
-        post, loglik, po, cd = gmphd.update(pred, Z, Zmask, p, config.phd, pd)
-        info = gmphd.phd_info(post, loglik, po, cd, config.phd)
-    return TrackerState(post, Z, Zmask), info
+        up = gmphd.update(pred, Z, Zmask, p, config.phd, pd)
+        info = gmphd.phd_info(
+            up.posterior, up.loglik, up.prune_overflow, up.cap_dropped, config.phd
+        )
+    return TrackerState(up.posterior, Z, Zmask), info
 
 
 @partial(jax.jit, static_argnames=("config",))

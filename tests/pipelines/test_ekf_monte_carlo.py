@@ -174,10 +174,9 @@ def test_nll_gradient_matches_finite_differences(tune_sims):
     sc30 = CloisterScenario(steps=30)
     th = jnp.log(jnp.asarray([*SC.q, *SC.s])) + jnp.array([0.3, -0.2, 0.1, 0.4])
 
-    def f(t):
-        return innovation_nll(t[:2], t[2:], sims, sc30, cfg)
-
-    g = np.asarray(jax.grad(f)(th))
+    # jitted: eager, the likelihood and its gradient compile a few dozen small programs each
+    f = jax.jit(lambda t: innovation_nll(t[:2], t[2:], sims, sc30, cfg))
+    g = np.asarray(jax.jit(jax.grad(f))(th))
     eps = 1e-5
     fd = np.array(
         [(float(f(th.at[i].add(eps))) - float(f(th.at[i].add(-eps)))) / (2 * eps) for i in range(4)]

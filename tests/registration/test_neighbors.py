@@ -60,6 +60,11 @@ def test_voxel_hash_exact_within_its_radius(reference, block, cell):
     assert np.all(TMASK[j[np.isfinite(d)]])
 
 
+def _build(tgt, tmask, s):
+    """``build_index`` under jit (run eagerly, its ops compile one by one: some fifty programs)."""
+    return jax.jit(lambda t, m: build_index(t, m, s))(jnp.asarray(tgt), jnp.asarray(tmask))
+
+
 def _clumpy(d, seed):
     """Dense clusters (buckets overflow), a uniform part and far outliers (nothing near them)."""
     rng = np.random.default_rng(seed)
@@ -85,7 +90,7 @@ def test_exact_voxel_hash_equals_kdtree_at_any_distance(d, block, cap):
     qmask = np.ones(len(q), bool)
     qmask[::5] = False
     s = VoxelHash(cell_size=0.4, capacity=cap, block=block, exact=True)
-    idx = build_index(jnp.asarray(tgt), jnp.asarray(tmask), s)
+    idx = _build(tgt, tmask, s)
     valid = np.flatnonzero(tmask)
     dd, jj = cKDTree(tgt[valid]).query(q, k=12)
     j, d2 = jax.jit(lambda i, x, m: nearest(i, x, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))
@@ -100,13 +105,15 @@ def test_exact_voxel_hash_equals_kdtree_at_any_distance(d, block, cap):
     np.testing.assert_allclose(got[qmask], dd[qmask], rtol=1e-12)  # nearest first, no duplicates
     assert all(len(set(r)) == 12 for r in nb[qmask])
     assert tmask[nb[qmask]].all()
-    # vmap over two targets equals the per-target calls
+    # vmap over two targets equals the per-target calls (each side one compiled program: run
+    # eagerly, the vmapped build and search compile some 170 small ones)
     tgt2 = np.stack([tgt, tgt[::-1] * 0.9])
-    idx2 = jax.vmap(lambda t: build_index(t, jnp.asarray(tmask), s))(jnp.asarray(tgt2))
-    jb, _ = jax.vmap(lambda i: nearest(i, jnp.asarray(q), s))(idx2)
-    j1 = nearest(build_index(jnp.asarray(tgt2[1]), jnp.asarray(tmask), s), jnp.asarray(q), s)[0]
-    np.testing.assert_array_equal(np.asarray(jb[1]), np.asarray(j1))
-    np.testing.assert_array_equal(np.asarray(jb[0]), np.asarray(nearest(idx, jnp.asarray(q), s)[0]))
+    jb = jax.jit(
+        jax.vmap(lambda t: nearest(build_index(t, jnp.asarray(tmask), s), jnp.asarray(q), s)[0])
+    )(jnp.asarray(tgt2))
+    one = jax.jit(lambda i: nearest(i, jnp.asarray(q), s)[0])
+    np.testing.assert_array_equal(np.asarray(jb[1]), np.asarray(one(_build(tgt2[1], tmask, s))))
+    np.testing.assert_array_equal(np.asarray(jb[0]), np.asarray(one(idx)))
 
 
 @pytest.mark.parametrize("d,block,cap,radius", [(3, 3, 4, 1.1), (3, 3, 1, 0.7), (2, 2, 3, 1.3)])
@@ -124,7 +131,7 @@ def test_voxel_hash_exact_within_radius_equals_kdtree(d, block, cap, radius):
     qmask = np.ones(len(q), bool)
     qmask[::5] = False
     s = VoxelHash(cell_size=0.4, capacity=cap, block=block, exact=True, radius=radius)
-    idx = build_index(jnp.asarray(tgt), jnp.asarray(tmask), s)
+    idx = _build(tgt, tmask, s)
     valid = np.flatnonzero(tmask)
     dd, jj = cKDTree(tgt[valid]).query(q, k=12)
     j, d2 = jax.jit(lambda i, x, m: nearest(i, x, s, m))(idx, jnp.asarray(q), jnp.asarray(qmask))

@@ -11,9 +11,9 @@ import pytest
 
 from jaxslam.cli._common import contract_problems
 from jaxslam.cli.main import main
-from jaxslam.pipelines.odometry import FRAME_INDEX
 from jaxslam.errors import DataFormatError
 from jaxslam.io.trajectory import read_kitti, read_kitti_times, read_tum
+from jaxslam.pipelines.odometry import FRAME_INDEX
 
 # KITTI 00 calib.txt Tr (velodyne -> cam0), as in /work/shared/data/lidar/SOURCES.md
 TR = np.eye(4)

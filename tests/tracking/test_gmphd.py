@@ -375,6 +375,7 @@ def test_small_mixture_path_equals_full_path(vo_ma, monkeypatch):
     small = jax.jit(lambda m: gmphd.update(m, sc.Z[12], sc.Zmask[12], p, cfg))(pred)
     monkeypatch.setattr(gmphd, "_SMALL_MIXTURE", pred.weights.shape[0])  # no small branch
     full = jax.jit(lambda m: gmphd.update(m, sc.Z[12], sc.Zmask[12], p, cfg))(pred)
+    assert isinstance(small, gmphd.UpdateResult) and small._fields[:2] == ("posterior", "loglik")
     for a, b in zip(jax.tree_util.tree_leaves(small), jax.tree_util.tree_leaves(full), strict=True):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
 
@@ -393,7 +394,8 @@ def test_gate_drops_detection_terms_beyond_it(vo_ma):
     update = jax.jit(
         gmphd.update, static_argnums=4
     )  # compiled: eager dispatch of its loops is slow
-    post, loglik, _, _ = update(mix, Z, jnp.asarray([True, True]), p, cfg)
+    res = update(mix, Z, jnp.asarray([True, True]), p, cfg)
+    post, loglik = res.posterior, res.loglik
     kappa = float(p.clutter_rate / p.clutter_area)
     pd = float(p.p_detect)
 
@@ -405,13 +407,13 @@ def test_gate_drops_detection_terms_beyond_it(vo_ma):
     np.testing.assert_allclose(w, [w_in, 0.8 * (1 - pd)], rtol=1e-12)  # no term for Z[1]
     ll = -float(p.clutter_rate) - pd * 0.8 + np.log(kappa + pd * 0.8 * q(np.asarray(Z[0])))
     np.testing.assert_allclose(float(loglik), ll + np.log(kappa), rtol=1e-12)
-    ungated, _, _, _ = update(
+    ungated = update(
         mix,
         Z,
         jnp.asarray([True, True]),
         p,
         PHDConfig(prune_threshold=0.0, merge_threshold=0.0, max_merged_weight=1.0),
-    )
+    ).posterior
     assert int(ungated.mask.sum()) == 3
     with pytest.raises(ConfigError):
         PHDConfig(gate=0.0)
