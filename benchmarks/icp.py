@@ -270,7 +270,7 @@ def bench_2d(reps, n_pairs=1024, quick=False):
     )
     pool = ThreadPoolExecutor(2)
     for name, key, opts, streams in variants:
-        cfg = scan_config(pts.shape[1], a0, inc, max_correspondence_distance=MAX_CORR, **opts)
+        cfg = scan_config(a0, inc, max_correspondence_distance=MAX_CORR, **opts)
         f = jax.jit(lambda s, a, t, b, cfg=cfg: icp_batch(Cloud(s, a), Cloud(t, b), None, cfg))
         h = n_pairs // streams
         parts = [

@@ -15,7 +15,6 @@ _SUBPACKAGES = (
     "data",
     "errors",
     "geometry",
-    "filters",
     "ekf",
     "registration",
     "place",

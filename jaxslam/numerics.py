@@ -1,6 +1,7 @@
-"""Gradient-safe elementwise numerics shared by the kernels (one home, as optax's ``numerics``).
+"""Small numerics shared by the kernels (one home, as optax's ``numerics``): gradient-safe
+elementwise helpers, 2 x 2 inverses and :func:`symmetrize`.
 
-Each uses the double-``where`` pattern: the unsafe branch never sees the value that would make its
+The safe helpers use the double-``where`` pattern: the unsafe branch never sees the value that would make its
 derivative infinite or NaN, so ``grad`` through a masked or empty input stays finite.
 """
 
@@ -8,7 +9,12 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-__all__ = ["safe_div", "safe_sqrt", "safe_norm", "inv2x2", "inv2x2_entries"]
+__all__ = ["safe_div", "safe_sqrt", "safe_norm", "inv2x2", "inv2x2_entries", "symmetrize"]
+
+
+def symmetrize(P):
+    """(P + P^T) / 2 over the last two axes."""
+    return 0.5 * (P + jnp.swapaxes(P, -1, -2))
 
 
 def safe_div(a, b):

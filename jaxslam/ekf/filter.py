@@ -44,9 +44,8 @@ from jaxslam.ekf.state import (
     UpdateStats,
 )
 from jaxslam.errors import ConfigError
-from jaxslam.filters import symmetrize
 from jaxslam.geometry import wrap_angle
-from jaxslam.numerics import inv2x2, safe_sqrt
+from jaxslam.numerics import inv2x2, safe_sqrt, symmetrize
 
 __all__ = [
     "Measurements", "predict", "update", "initialize", "step", "run", "robot_nees", "motion_fn",

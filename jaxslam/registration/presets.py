@@ -61,7 +61,6 @@ def lidar_config(
 
 
 def scan_config(
-    num_beams: int,
     angle_min: float,
     angle_increment: float,
     method: str = "p2plane",
@@ -79,7 +78,6 @@ def scan_config(
     faster (``benchmarks/icp.py``). ``segment_beams=0`` gives one band per pair (fastest, less
     accurate near the sensor). PCA normals of 5 beams.
     """
-    del num_beams
     if half_width is None:
         half_width = 4 if band else 8
     win = ScanWindow(

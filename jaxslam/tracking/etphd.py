@@ -28,8 +28,8 @@ import jax.numpy as jnp
 
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
-from jaxslam.filters import symmetrize
 from jaxslam.geometry import wrap_angle
+from jaxslam.numerics import symmetrize
 from jaxslam.tracking.gmphd import (
     NEG,
     PHDConfig,

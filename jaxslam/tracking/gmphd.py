@@ -25,7 +25,7 @@ import jax.numpy as jnp
 
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
-from jaxslam.filters import symmetrize
+from jaxslam.numerics import symmetrize
 from jaxslam.tracking.mixture import GaussianMixture, empty_mixture, extract_states, merge_cap
 
 __all__ = [

@@ -189,7 +189,7 @@ def test_2d_scan_window_batched_equals_per_pair(scan_pairs):
     tgt, srcs, Ts = scan_pairs
     B = len(Ts)
     cfg = scan_config(
-        N2, ANG[0], ANG[1] - ANG[0], search=ScanWindow(ANG[0], ANG[1] - ANG[0], 8, band=band),
+        ANG[0], ANG[1] - ANG[0], search=ScanWindow(ANG[0], ANG[1] - ANG[0], 8, band=band),
         translation_eps=1e-10, rotation_eps=1e-10, max_iterations=40,
     )  # fmt: skip
     mask = np.ones((B, N2), bool)
@@ -221,7 +221,7 @@ def test_staged_batch_equals_per_pair_and_plain_vmap():
     srcs = srcs + rng.normal(0, 0.03, srcs.shape)
     B = len(Ts)
     cfg = scan_config(
-        N2, ANG[0], ANG[1] - ANG[0], max_iterations=12, translation_eps=1e-8, rotation_eps=1e-8
+        ANG[0], ANG[1] - ANG[0], max_iterations=12, translation_eps=1e-8, rotation_eps=1e-8
     )
     mask = np.ones((B, N2), bool)
     tg = np.broadcast_to(tgt, srcs.shape)
@@ -272,7 +272,6 @@ def test_fused_band_normal_equations_equal_numpy():
     mask = np.ones(N2, bool)
     mask[20:26] = False
     cfg = scan_config(
-        N2,
         ANG[0],
         ANG[1] - ANG[0],
         max_correspondence_distance=0.3,
@@ -357,7 +356,7 @@ def test_gradient_wrt_source_points_2d_p2plane_matches_fd():
     tgt = jnp.asarray(_scan())
     src = jnp.asarray(np.asarray(T2.inverse().apply(tgt)) + rng.normal(0, 0.005, (N2, 2)))
     ones = jnp.ones(N2, bool)
-    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], fixed_iterations=True, max_iterations=8)
+    cfg = scan_config(ANG[0], ANG[1] - ANG[0], fixed_iterations=True, max_iterations=8)
 
     @jax.jit
     def f(s):
@@ -412,7 +411,7 @@ def test_config_validation():
 def test_icp_batch_chunks_equal_full_vmap(scan_pairs):
     tgt, srcs, _ = scan_pairs
     B = len(srcs)
-    cfg = scan_config(N2, ANG[0], ANG[1] - ANG[0], max_iterations=15)
+    cfg = scan_config(ANG[0], ANG[1] - ANG[0], max_iterations=15)
     mask = np.ones((B, N2), bool)
     tg = np.broadcast_to(tgt, srcs.shape)
     full = icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg)

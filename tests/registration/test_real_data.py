@@ -203,7 +203,7 @@ def test_intel_consecutive_pairs_batched(intel):
     log, pts, mask = intel
     gt = np.asarray(between_xytheta(jnp.asarray(log.poses[:-1]), jnp.asarray(log.poses[1:])))
     a0, inc = float(log.angles[0]), float(log.angles[1] - log.angles[0])
-    cfg = scan_config(pts.shape[1], a0, inc, max_correspondence_distance=1.0)
+    cfg = scan_config(a0, inc, max_correspondence_distance=1.0)
     r = jax.jit(lambda s, sm, t, tm: icp_batch(Cloud(s, sm), Cloud(t, tm), None, cfg))(
         pts[1:], mask[1:], pts[:-1], mask[:-1]
     )
