@@ -2,13 +2,15 @@
 
 Poses in the public API are jaxlie ``SE2``/``SE3`` objects or, for the 2D filters, flat
 ``[x, y, theta]`` vectors (metres, radians). All functions follow the dtype of their inputs and are
-safe under ``jit``/``vmap``/``grad``.
+safe under ``jit``/``vmap``/``grad``, except :func:`compose_poses` and :func:`between_poses`, the
+host NumPy versions for code that loops over poses outside JAX.
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 import jaxlie
+import numpy as np
 
 from jaxslam._types import Array, Float
 
@@ -22,6 +24,8 @@ __all__ = [
     "to_frame",
     "from_frame",
     "rot2",
+    "compose_poses",
+    "between_poses",
 ]
 
 
@@ -82,3 +86,24 @@ def from_frame(pose: Float[Array, "3"], p: Float[Array, "... 2"]) -> Float[Array
     """Express points ``p`` given in the frame of ``pose`` in the global frame."""
     R = rot2(pose[2])
     return p @ R.T + pose[:2]
+
+
+def compose_poses(a, b) -> np.ndarray:
+    """``a (+) b`` for (..., 3) ``[x, y, theta]`` (host NumPy), the angle wrapped to (-pi, pi]."""
+    a, b = np.asarray(a), np.asarray(b)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    t = a[..., 2] + b[..., 2]
+    return np.stack(
+        [a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
+         np.arctan2(np.sin(t), np.cos(t))], -1,
+    )  # fmt: skip
+
+
+def between_poses(a, b) -> np.ndarray:
+    """``a^-1 (+) b``: pose ``b`` in the frame of ``a``, for (..., 3) ``[x, y, theta]`` (host
+    NumPy), the angle wrapped to (-pi, pi]."""
+    a, b = np.asarray(a), np.asarray(b)
+    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
+    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
+    dt = b[..., 2] - a[..., 2]
+    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(dt), np.cos(dt))], -1)

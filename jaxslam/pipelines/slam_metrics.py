@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from jaxslam.errors import ConfigError
+from jaxslam.geometry import between_poses, compose_poses
 
 __all__ = [
     "RelationsError", "poses_at_stamps", "relations_error", "align_se2", "ate_se2", "compose_poses",
@@ -23,24 +24,6 @@ __all__ = [
 
 def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-def compose_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a b`` for (..., 3) ``[x, y, theta]`` (host NumPy), the angle wrapped to (-pi, pi]."""
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    t = a[..., 2] + b[..., 2]
-    return np.stack(
-        [a[..., 0] + c * b[..., 0] - s * b[..., 1], a[..., 1] + s * b[..., 0] + c * b[..., 1],
-         np.arctan2(np.sin(t), np.cos(t))], -1,
-    )  # fmt: skip
-
-
-def between_poses(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """``a^-1 b`` for (..., 3) ``[x, y, theta]`` (host NumPy), the angle wrapped to (-pi, pi]."""
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    dt = b[..., 2] - a[..., 2]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(dt), np.cos(dt))], -1)
 
 
 class RelationsError(NamedTuple):

@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.errors import ConfigError
+from jaxslam.geometry import between_poses, compose_poses
 from jaxslam.pipelines._slam_loops import LoopConfig, loop_candidates, match_pairs
 from jaxslam.registration.correlative import (
     CorrelativeConfig,
@@ -70,26 +71,9 @@ __all__ = [
 ]
 
 
-def compose(a, b):
-    """``a (+) b`` of (..., 3) SE(2) poses ``[x, y, theta]``."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    return np.stack(
-        [
-            a[..., 0] + c * b[..., 0] - s * b[..., 1],
-            a[..., 1] + s * b[..., 0] + c * b[..., 1],
-            _wrap(a[..., 2] + b[..., 2]),
-        ],
-        -1,
-    )
-
-
-def between(a, b):
-    """``a^-1 (+) b``: pose ``b`` in the frame of ``a`` (..., 3)."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    c, s = np.cos(a[..., 2]), np.sin(a[..., 2])
-    dx, dy = b[..., 0] - a[..., 0], b[..., 1] - a[..., 1]
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, _wrap(b[..., 2] - a[..., 2])], -1)
+# ``compose`` / ``between``: the host SE(2) operations of jaxslam.geometry, under short names
+compose = compose_poses
+between = between_poses
 
 
 def _wrap(t):
