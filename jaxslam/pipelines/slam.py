@@ -21,8 +21,8 @@ import numpy as np
 
 from jaxslam.errors import ConfigError
 from jaxslam.pipelines import _slam_frontend as frontend
-from jaxslam.pipelines._slam_loops import LoopConfig, loop_candidates, match_candidates
 from jaxslam.pipelines.slam_metrics import ate_se2, between_poses, compose_poses, relations_error
+from jaxslam.place.windowed import LoopConfig, loop_candidates, match_candidates
 from jaxslam.registration.correlative import CorrelativeConfig, CorrelativeParams
 
 __all__ = [

@@ -4,7 +4,7 @@ A candidate ``(query, match)`` (from Scan Context, AdaBoost or the windowed sear
 when four tests pass:
 
 1. **registration**: the query scan is matched by the correlative matcher
-   (:func:`jaxslam.pipelines._slam_loops.match_pairs`, the SLAM loop stage's code) against the
+   (:func:`jaxslam.place.windowed.match_pairs`, the SLAM loop stage's code) against the
    candidate's scan (``submap_half`` neighbours around it, placed by laser odometry), from the
    candidate's prior (Scan Context's yaw and zero translation, or the odometry estimate for the
    search); the window is wide because the prior carries no translation for the descriptors;
@@ -48,7 +48,7 @@ import numpy as np
 
 from jaxslam.errors import ConfigError
 from jaxslam.geometry import between_poses, compose_poses
-from jaxslam.pipelines._slam_loops import LoopConfig, loop_candidates, match_pairs
+from jaxslam.place.windowed import LoopConfig, loop_candidates, match_pairs
 from jaxslam.registration.correlative import (
     CorrelativeConfig,
     CorrelativeParams,

@@ -1,4 +1,5 @@
-"""Loop closure of the 2D laser SLAM pipeline: windowed correlative search of a keyframe's scan
+"""Windowed loop search (the loop stage of the 2D laser SLAM pipeline, and the registration of
+:mod:`jaxslam.place.verify`): windowed correlative search of a keyframe's scan
 against the submap around an older keyframe near its current estimate (Cartographer's constraint
 builder), candidates batched with vmap, each verified on its match score before it becomes an edge.
 
