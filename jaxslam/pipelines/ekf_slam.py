@@ -23,6 +23,7 @@ from jaxslam.ekf.filter import Measurements, run
 from jaxslam.ekf.state import EkfConfig, EkfParams, init_state
 from jaxslam.errors import ConfigError
 from jaxslam.geometry import wrap_angle
+from jaxslam.pipelines._batches import equal_groups, equal_parts
 from jaxslam.sim.worlds import CloisterScenario, SimRun, simulate
 
 __all__ = [
@@ -179,7 +180,7 @@ def monte_carlo(
             return _mc_grouped(keys, params, scenario, config, batch_size, dtype, streams, callback)
         if traced or streams == 1:
             b = min(batch_size, n_runs)
-            (padded,) = _equal_parts(keys, 1, multiple=b)
+            (padded,) = equal_parts(keys, 1, multiple=b)
             return _joined([_mc_local(padded, params, scenario, config, b, dtype)], n_runs)
         return _mc_streams(keys, params, scenario, config, batch_size, dtype, streams)
     if axis not in mesh.axis_names:
@@ -231,7 +232,7 @@ def _mc_streams(keys, params, scenario, config, batch_size, dtype, streams) -> M
     n = keys.shape[0]
     streams = min(streams, n)
     batch = min(batch_size, -(-n // streams))
-    parts = _equal_parts(keys, streams, multiple=batch)
+    parts = equal_parts(keys, streams, multiple=batch)
 
     def work(k):
         return jax.block_until_ready(_mc_local(k, params, scenario, config, batch, dtype))
@@ -239,20 +240,6 @@ def _mc_streams(keys, params, scenario, config, batch_size, dtype, streams) -> M
     with ThreadPoolExecutor(max_workers=streams) as ex:
         outs = list(ex.map(work, parts))
     return _joined(outs, n)
-
-
-def _equal_parts(keys, n_parts: int, multiple: int = 1) -> list:
-    """``keys`` split into ``n_parts`` parts of equal length (a multiple of ``multiple``), the last
-    padded with copies of the last key (so that one compiled program runs every part, and
-    ``lax.map`` in chunks of ``multiple`` has no remainder to compile a second body for;
-    :func:`_joined` drops the padding)."""
-    n = keys.shape[0]
-    size = -(-n // n_parts)
-    size = -(-size // multiple) * multiple
-    pad = size * n_parts - n
-    if pad:
-        keys = jnp.concatenate([keys, jnp.repeat(keys[-1:], pad, axis=0)])
-    return [keys[i * size : (i + 1) * size] for i in range(n_parts)]
 
 
 def _joined(outs: list, n: int) -> MonteCarloResult:
@@ -264,8 +251,7 @@ def monte_carlo_groups(n_runs: int, batch_size: int = 32) -> tuple[int, int]:
     """How :func:`monte_carlo` with a ``callback`` splits ``n_runs``: (number of groups, runs per
     group), the groups equal (the last padded with copies of the last key, dropped) so that one
     compiled program serves all of them."""
-    n_groups = -(-n_runs // batch_size)
-    return n_groups, -(-n_runs // n_groups)
+    return equal_groups(n_runs, batch_size)
 
 
 def _mc_grouped(
@@ -273,7 +259,7 @@ def _mc_grouped(
 ) -> MonteCarloResult:
     n = keys.shape[0]
     n_groups, g = monte_carlo_groups(n, batch_size)
-    groups = _equal_parts(keys, n_groups)
+    groups = equal_parts(keys, n_groups)
     program = _mc_local.lower(groups[0], params, scenario, config, g, dtype).compile()
     callback(0, n)
     lock, done = threading.Lock(), [0]

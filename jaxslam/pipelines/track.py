@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.errors import ConfigError
+from jaxslam.pipelines._batches import equal_groups, equal_parts
 
 __all__ = ["SCENARIOS", "TrackingScenario", "FilterRuns", "TrackingResult", "run_tracking"]
 
@@ -190,14 +191,10 @@ def run_tracking(
     if group_size < 1:
         raise ConfigError(f"group_size must be >= 1, got {group_size}")
     tic = time.perf_counter()
-    if name not in SCENARIOS:
-        raise ConfigError(f"scenario must be one of {SCENARIOS}, got {name!r}")
-    sc = _scenario(name)
+    sc = _scenario(name)  # raises ConfigError for an unknown name
     keys = jax.random.split(jax.random.PRNGKey(seed), runs)
-    n_groups = -(-runs // group_size)
-    g = -(-runs // n_groups)
-    padded = jnp.concatenate([keys, jnp.repeat(keys[-1:], n_groups * g - runs, axis=0)])
-    groups = padded.reshape(n_groups, g, *keys.shape[1:])
+    n_groups, g = equal_groups(runs, group_size)
+    groups = equal_parts(keys, n_groups)
     results = {}
     for fname in sc.filters:
         t0 = time.perf_counter()
