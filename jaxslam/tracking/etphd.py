@@ -259,18 +259,7 @@ def step(
         )
         pd = params.p_detect + params.occlusion * (pd_occ - params.p_detect)
     up = update(pred, Z, Zmask, params, config, pd)
-    parts = up.partitions
-    info = phd_info(
-        up.posterior,
-        up.loglik,
-        up.prune_overflow,
-        up.cap_dropped,
-        config,
-        n_part=jnp.sum(parts.part_mask),
-        part_over=parts.overflow,
-        split_over=parts.split_overflow,
-    )
-    return up.posterior, info
+    return up.posterior, phd_info(up, config)
 
 
 @partial(jax.jit, static_argnames=("config",))

@@ -579,23 +579,26 @@ def _point_weights(pred, pd, Z, Zmask, params, config, keep):
     return w, loglik
 
 
-def phd_info(mix, loglik, po, cd, config, n_part=None, part_over=None, split_over=None):
-    """The step's :class:`PHDInfo` from the updated mixture (shared with the ET-GM-PHD)."""
+def phd_info(up, config) -> PHDInfo:
+    """The step's :class:`PHDInfo` from an update's result: :class:`UpdateResult` or the
+    ET-GM-PHD's ``ETUpdateResult`` (whose ``partitions`` fill the partition counts)."""
+    mix = up.posterior
     est = extract_states(mix, config.max_estimates, config.extract_threshold)
     zero = jnp.asarray(0, jnp.int32)
+    parts = getattr(up, "partitions", None)
     return PHDInfo(
         estimates=est.states,
         estimate_mask=est.mask,
         n_estimates=est.count,
         cardinality=jnp.sum(jnp.where(mix.mask, mix.weights, 0.0)),
-        loglik=loglik,
+        loglik=up.loglik,
         n_components=jnp.sum(mix.mask).astype(jnp.int32),
-        prune_overflow=po.astype(jnp.int32),
-        cap_dropped=cd.astype(jnp.int32),
+        prune_overflow=up.prune_overflow.astype(jnp.int32),
+        cap_dropped=up.cap_dropped.astype(jnp.int32),
         estimate_overflow=est.overflow,
-        partition_overflow=zero if part_over is None else part_over.astype(jnp.int32),
-        split_overflow=zero if split_over is None else split_over.astype(jnp.int32),
-        n_partitions=zero if n_part is None else n_part.astype(jnp.int32),
+        partition_overflow=zero if parts is None else parts.overflow.astype(jnp.int32),
+        split_overflow=zero if parts is None else parts.split_overflow.astype(jnp.int32),
+        n_partitions=zero if parts is None else jnp.sum(parts.part_mask).astype(jnp.int32),
     )
 
 
@@ -614,8 +617,7 @@ def step(
         slot = jnp.arange(pred.weights.shape[0])
         persist = (slot < J) | (slot >= J + B)
     up = update(pred, Z, Zmask, params, config, persist=persist)
-    info = phd_info(up.posterior, up.loglik, up.prune_overflow, up.cap_dropped, config)
-    return up.posterior, info
+    return up.posterior, phd_info(up, config)
 
 
 @partial(jax.jit, static_argnames=("config",))

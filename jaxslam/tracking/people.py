@@ -421,20 +421,9 @@ def step(
     pred = gmphd.predict(mix, p, config.phd.use_spawn)
     pred = pred._replace(mask=pred.mask & (pred.weights > 0))
     pd = detection_probability(pred, p, sensor, world, config)
-    if config.extended:
-        up = etphd.update(pred, Z, Zmask, p, config.phd, pd)
-        parts = up.partitions
-        info = gmphd.phd_info(
-            up.posterior, up.loglik, up.prune_overflow, up.cap_dropped, config.phd,
-            n_part=jnp.sum(parts.part_mask), part_over=parts.overflow,
-            split_over=parts.split_overflow,
-        )  # fmt: skip
-    else:
-        up = gmphd.update(pred, Z, Zmask, p, config.phd, pd)
-        info = gmphd.phd_info(
-            up.posterior, up.loglik, up.prune_overflow, up.cap_dropped, config.phd
-        )
-    return TrackerState(up.posterior, Z, Zmask), info
+    update = etphd.update if config.extended else gmphd.update
+    up = update(pred, Z, Zmask, p, config.phd, pd)
+    return TrackerState(up.posterior, Z, Zmask), gmphd.phd_info(up, config.phd)
 
 
 @partial(jax.jit, static_argnames=("config",))
