@@ -297,8 +297,6 @@ def run_record(args: argparse.Namespace) -> int:
     raise the driver's error (exit status 2)."""
     from pathlib import Path
 
-    import numpy as np
-
     from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
     from jaxslam.errors import ConfigError
     from jaxslam.io.rplidar import RPLidar, record_scans, scans_to_arrays
@@ -339,21 +337,12 @@ def run_record(args: argparse.Namespace) -> int:
         raise rec.error  # nothing recorded: the error alone (e.g. the port cannot be opened)
     scans, st = rec.scans, rec.stats
     arr = scans_to_arrays(scans)
-    from jaxslam.io.atomic import atomic_path
+    from jaxslam.io.recording import write_recording
 
     out = prepare_out(args.out, args)
-    path = out / "scans.npz"
-    with atomic_path(path) as tmp:
-        np.savez_compressed(
-            tmp,
-            **arr,
-            dropped_packets=st.get("dropped_packets", 0),
-            dropped_bytes=st.get("dropped_bytes", 0),
-            overflow_nodes=st.get("overflow_nodes", 0),
-            rejected_nodes=st.get("rejected", 0),
-            lost=np.array([s.lost for s in scans], np.int64),
-            express=args.express,
-        )
+    path = write_recording(
+        out / "scans.npz", arr, st, [s.lost for s in scans], express=args.express
+    )
     png = plot_scans(arr, out / "scans.png", title=f"{path.name}: {len(scans)} revolutions")
     info, health = rec.info, rec.health
     write_summary(
@@ -385,50 +374,15 @@ def run_record(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_recording(file: str) -> dict:
-
-    import numpy as np
-
-    from jaxslam.cli._common import require_file
-    from jaxslam.errors import DataFormatError
-
-    p = require_file(file, "recording")
-    if p.is_dir():  # the folder of `lidar record`
-        p = require_file(p / "scans.npz", "recording")
-    try:
-        # allow_pickle=False: loading a recording never runs code from the file
-        with np.load(p, allow_pickle=False) as z:
-            arr = {k: z[k] for k in z.files}
-    except ValueError as e:
-        if "pickle" in str(e):
-            raise DataFormatError(
-                p, None, "holds pickled Python objects, which are never loaded (not a recording)"
-            ) from e
-        raise DataFormatError(p, None, f"not a readable .npz: {e}") from e
-    except Exception as e:  # noqa: BLE001 - any unreadable file
-        raise DataFormatError(p, None, f"not a readable .npz: {e}") from e
-    need = ("angle_rad", "range_m", "quality", "count", "dropped_packets", "dropped_bytes")
-    miss = [k for k in need if k not in arr]
-    if miss:
-        raise DataFormatError(p, None, f"recording lacks {', '.join(miss)}")
-    S, N = arr["range_m"].shape if arr["range_m"].ndim == 2 else (None, None)
-    if S is None or arr["angle_rad"].shape != (S, N) or arr["count"].shape != (S,):
-        raise DataFormatError(
-            p, None, "angle_rad/range_m must be (scans, points) and count (scans,)"
-        )
-    if (arr["count"] < 0).any() or (arr["count"] > N).any():
-        raise DataFormatError(p, None, f"count must be within 0..{N}")
-    return arr
-
-
 def run_replay(args: argparse.Namespace) -> int:
     from jaxslam.cli._common import prepare_out, require_file, write_summary
 
     require_file(args.file, "recording")  # before the heavy imports
+    from jaxslam.io.recording import read_recording
     from jaxslam.io.rplidar import scans_to_padded
     from jaxslam.plot.lidar import plot_scans
 
-    arr = _load_recording(args.file)
+    arr = read_recording(args.file)
     out = prepare_out(args.out, args)
     png = plot_scans(arr, out / "scans.png", title=args.file)
     _, mask = scans_to_padded(arr)

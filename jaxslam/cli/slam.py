@@ -31,8 +31,9 @@ def register(subparsers) -> None:
         "--loops",
         choices=("search", "scancontext", "both", "none"),
         default="search",
-        help="loop closures: search (scan matching near the pose estimate) or none; "
-        "scancontext/both are not implemented yet",
+        help="loop closures: search (scan matching against older submaps near the pose "
+        "estimate), scancontext (Scan Context candidates among all older keyframes, each verified "
+        "by scan matching from the descriptor's yaw), both, or none",
     )
     p.add_argument(
         "--backend",
@@ -184,8 +185,6 @@ def _check(args) -> None:
 
     if (args.log is None) == (args.port is None):
         raise ConfigError("give exactly one of LOG (a CARMEN log) or --port PORT (a live RPLIDAR)")
-    if args.loops in ("scancontext", "both"):
-        raise ConfigError("--loops scancontext/both is not implemented yet; use search or none")
     flag = lambda k: "--" + k.replace("_", "-")  # noqa: E731
     if args.port is None:
         given = [flag(k) for k in _LIVE_ONLY if getattr(args, k) not in (None, False)]

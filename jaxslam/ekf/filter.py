@@ -27,10 +27,15 @@ import jax.numpy as jnp
 from jax import lax
 
 from jaxslam._types import Array, Bool, Float, Int
+from jaxslam.ekf._landmarks import (
+    initialize_indexed,
+    initialize_sequential,
+    known_slot,
+    nn_distances,
+)
 from jaxslam.ekf.models import (
     MOTION_MODELS,
     ackermann_motion,
-    inverse_observation_jacobians,
     motion_jacobians,
     observation_jacobians,
 )
@@ -218,35 +223,6 @@ def _update_one(
     return (x, P), stats
 
 
-def _known_slot(state_mask, state_ids, mid):
-    match = state_mask & (state_ids == mid)
-    return jnp.argmax(match).astype(jnp.int32), jnp.any(match)
-
-
-def _nn_distances(x, P, y, S, mask):
-    """Mahalanobis distances of measurement ``y`` to every mapped landmark (inf when unmapped)."""
-    C = mask.shape[0]
-    pr = x[:3]
-    lms = x[3:].reshape(C, 2)
-    h, Hr, Hl = jax.vmap(observation_jacobians, (None, 0))(pr, lms)
-    Prr = P[:3, :3]
-    Prl = jnp.transpose(P[:3, 3:].reshape(3, C, 2), (1, 0, 2))  # (C, 3, 2)
-    idx = jnp.arange(C)
-    Pll = P[3:, 3:].reshape(C, 2, C, 2)[idx, :, idx, :]  # (C, 2, 2)
-    HrT = jnp.swapaxes(Hr, -1, -2)
-    HlT = jnp.swapaxes(Hl, -1, -2)
-    cross = Hr @ Prl @ HlT
-    E = Hr @ Prr @ HrT + cross + jnp.swapaxes(cross, -1, -2) + Hl @ Pll @ HlT
-    Z = E + S
-    v = y - h
-    v = v.at[:, 1].set(wrap_angle(v[:, 1]))
-    det = Z[:, 0, 0] * Z[:, 1, 1] - Z[:, 0, 1] * Z[:, 1, 0]
-    d2 = (
-        Z[:, 1, 1] * v[:, 0] ** 2 - 2 * Z[:, 0, 1] * v[:, 0] * v[:, 1] + Z[:, 0, 0] * v[:, 1] ** 2
-    ) / det
-    return jnp.where(mask, d2, jnp.inf)
-
-
 def update(
     state: EkfState, meas: Measurements, params: EkfParams, config: EkfConfig
 ) -> UpdateResult:
@@ -277,11 +253,11 @@ def update(
             is_new = ok & ~found
             (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found, lin=lin)
         elif config.association == "known":
-            slot, found = _known_slot(state.mask, state.ids, mid)
+            slot, found = known_slot(state.mask, state.ids, mid)
             is_new = ok & ~found
             (x, P), st = _update_one((x, P), (y, ok), params, config, slot, found, lin=lin)
         else:
-            d2 = _nn_distances(x, P, y, S, state.mask)
+            d2 = nn_distances(x, P, y, S, state.mask)
             slot = jnp.argmin(d2).astype(jnp.int32)
             dmin = d2[slot]
             is_new = ok & (dmin > config.new_landmark_threshold)
@@ -354,7 +330,7 @@ def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, conf
     if config.association == "indexed":  # one row per slot (checked by update)
         slots, found = jnp.arange(K, dtype=jnp.int32), state.mask
     else:  # "known": the map does not change during the update, so every slot is known up front
-        slots, found = jax.vmap(_known_slot, (None, None, 0))(state.mask, state.ids, meas.ids)
+        slots, found = jax.vmap(known_slot, (None, None, 0))(state.mask, state.ids, meas.ids)
     nb = -(-K // k)
     pad = nb * k - K
 
@@ -397,37 +373,6 @@ def _update_blocked(state: EkfState, meas: Measurements, params: EkfParams, conf
     )
 
 
-def _add_landmark(state: EkfState, y, mid, S, slot, do) -> EkfState:
-    """Insert a landmark from measurement ``y`` into ``slot`` where ``do`` (else leave the state).
-
-    Only the two new rows/columns of P are written (O(n)), selected by ``do``.
-    """
-    x, P = state.x, state.P
-    i = (3 + 2 * slot).astype(jnp.int32)
-    zero = jnp.zeros((), jnp.int32)
-    n_dim = x.shape[0]
-    lm, Gr, Gy = inverse_observation_jacobians(x[:3], y)
-    row = Gr @ P[:3, :]  # (2, n): cov(l, everything)
-    Pll = symmetrize(Gr @ P[:3, :3] @ Gr.T + Gy @ S @ Gy.T)
-    row = lax.dynamic_update_slice(row, Pll, (zero, i))
-    row = jnp.where(do, row, lax.dynamic_slice(P, (i, zero), (2, n_dim)))
-    P = lax.dynamic_update_slice(P, row, (i, zero))
-    P = lax.dynamic_update_slice(P, row.T, (zero, i))
-    x = lax.dynamic_update_slice(x, jnp.where(do, lm, lax.dynamic_slice(x, (i,), (2,))), (i,))
-    return state._replace(
-        x=x,
-        P=P,
-        mask=state.mask.at[slot].set(state.mask[slot] | do),
-        ids=state.ids.at[slot].set(jnp.where(do, mid.astype(jnp.int32), state.ids[slot])),
-        n=state.n + do.astype(jnp.int32),
-        first=state.first.at[slot].set(
-            jnp.where(do, lm.astype(state.first.dtype), state.first[slot])
-        ),
-        seen=state.seen.at[slot].set(jnp.where(do, 1, state.seen[slot])),
-        born=state.born.at[slot].set(jnp.where(do, state.step, state.born[slot])),
-    )
-
-
 def initialize(
     state: EkfState,
     meas: Measurements,
@@ -447,126 +392,9 @@ def initialize(
     S = params.S.astype(state.x.dtype)
     z = meas.z.astype(state.x.dtype)
     one = config.init == "one"
-
     if config.association == "indexed":
-        return InitResult(*_initialize_indexed(state, z, new, S, one))
-
-    def still_new(st, y, mid):
-        if config.association == "known":
-            return ~_known_slot(st.mask, st.ids, mid)[1]
-        d2 = _nn_distances(st.x, st.P, y, S, st.mask)
-        return jnp.min(d2) > config.new_landmark_threshold
-
-    def body(carry, m):
-        st, added, over = carry
-        y, mid, cand = m
-        cand = cand & still_new(st, y, mid)
-        if one:
-            cand = cand & (added == 0)
-        free = ~st.mask  # the first free slot (in order while nothing is removed)
-        slot, room = jnp.argmax(free).astype(jnp.int32), jnp.any(free)
-        do = cand & room
-        st = _add_landmark(st, y, mid, S, slot, do)
-        return (st, added + do.astype(jnp.int32), over + (cand & ~room).astype(jnp.int32)), None
-
-    zero = jnp.zeros((), jnp.int32)
-    (state, added, over), _ = lax.scan(
-        body, (state, zero, zero), (z, meas.ids, new), unroll=config.unroll
-    )
-    if one:  # with a full map every candidate of the step is dropped, not only the first
-        over = jnp.where(over > 0, jnp.sum(new.astype(jnp.int32)), 0)
-    return InitResult(state, added, over)
-
-
-def _initialize_indexed(state: EkfState, z, new, S, one: bool):
-    """Vectorised initialisation for the indexed layout (row k -> slot k): no loop over rows.
-
-    Equal to adding the candidates one after the other: initialisation leaves the robot rows of P
-    unchanged, so the landmarks added in one step get cross-covariances ``G_a P_rr G_b^T``.
-    """
-    x, P = state.x, state.P
-    K = z.shape[0]
-    n = x.shape[0]
-    cand = new & ~state.mask
-    if one:
-        sel = cand & (jnp.cumsum(cand.astype(jnp.int32)) == 1)
-        return _initialize_indexed_one(state, z, sel, S)
-    sel = cand
-    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(
-        x[:3], z
-    )  # (K,2) (K,2,3) (K,2,2)
-    Prr = P[:3, :3]
-    rows = jnp.einsum("kij,jn->kin", Gr, P[:3, :])  # (K, 2, n): cov(new l_k, everything)
-    cross = jnp.einsum("aij,jl,bml->abim", Gr, Prr, Gr)  # (K, K, 2, 2): cov(l_a, l_b)
-    Pll = cross[jnp.arange(K), jnp.arange(K)] + Gy @ S @ jnp.swapaxes(Gy, -1, -2)
-    cross = jnp.where(jnp.eye(K, dtype=bool)[:, :, None, None], Pll[:, None], cross)
-    lrows = rows[:, :, 3:].reshape(K, 2, K, 2)
-    lrows = jnp.where(sel[None, None, :, None], jnp.transpose(cross, (0, 2, 1, 3)), lrows)
-    rows = jnp.concatenate([rows[:, :, :3], lrows.reshape(K, 2, 2 * K)], axis=-1)
-    old_rows = P[3:, :].reshape(K, 2, n)
-    P1 = jnp.concatenate(
-        [P[:3, :], jnp.where(sel[:, None, None], rows, old_rows).reshape(2 * K, n)], axis=0
-    )
-    colsel = jnp.concatenate([jnp.zeros(3, bool), jnp.repeat(sel, 2)])
-    P2 = jnp.where(colsel[None, :], P1.T, P1)
-    x2 = x.at[3:].set(jnp.where(jnp.repeat(sel, 2), lm.reshape(-1), x[3:]))
-    added = jnp.sum(sel.astype(jnp.int32)).astype(jnp.int32)
-    st = state._replace(
-        x=x2,
-        P=P2,
-        mask=state.mask | sel,
-        ids=jnp.where(sel, jnp.arange(K, dtype=jnp.int32), state.ids),
-        n=state.n + added,
-        first=jnp.where(sel[:, None], lm.astype(state.first.dtype), state.first),
-        seen=jnp.where(sel, 1, state.seen),
-        born=jnp.where(sel, state.step, state.born),
-    )
-    return st, added, jnp.zeros((), jnp.int32)
-
-
-def _initialize_indexed_one(state: EkfState, z, sel, S):
-    """Add the (at most one) landmark selected by the one-hot ``sel`` in one elementwise pass.
-
-    The landmark's row ``r = G_r P[:3, :]`` and block ``P_ll`` come from small dots; P is then
-    rewritten by a single select over its elements (rows, columns and block of the new slot), so
-    that a batch of runs costs one pass over the covariances per step, not the (K, 2, n) work of
-    the general vectorised initialiser.
-    """
-    x, P = state.x, state.P
-    n = x.shape[0]
-    lm, Gr, Gy = jax.vmap(inverse_observation_jacobians, (None, 0))(
-        x[:3], z
-    )  # (K,2) (K,2,3) (K,2,2)
-    w = sel.astype(x.dtype)
-    lm_s = jnp.sum(w[:, None] * lm, axis=0)
-    Gr_s = jnp.sum(w[:, None, None] * Gr, axis=0)
-    Gy_s = jnp.sum(w[:, None, None] * Gy, axis=0)
-    r = Gr_s @ P[:3, :]  # (2, n): cov(new landmark, everything)
-    Pll = symmetrize(Gr_s @ P[:3, :3] @ Gr_s.T + Gy_s @ S @ Gy_s.T)
-    sel_n = jnp.concatenate([jnp.zeros(3, bool), jnp.repeat(sel, 2)])  # (n,) rows of the new slot
-    first = (jnp.arange(n) % 2) == 1  # the first coordinate of a landmark sits at an odd index
-    r_rows = jnp.where(first[:, None], r[0][None, :], r[1][None, :])  # (n, n): r[c(i), j]
-    r_cols = jnp.where(first[None, :], r[0][:, None], r[1][:, None])  # (n, n): r[c(j), i]
-    ll = jnp.where(
-        first[:, None],
-        jnp.where(first[None, :], Pll[0, 0], Pll[0, 1]),
-        jnp.where(first[None, :], Pll[1, 0], Pll[1, 1]),
-    )
-    rs, cs = sel_n[:, None], sel_n[None, :]
-    P = jnp.where(rs & cs, ll, jnp.where(rs, r_rows, jnp.where(cs, r_cols, P)))
-    x = jnp.where(sel_n, jnp.where(first, lm_s[0], lm_s[1]), x)
-    added = jnp.sum(sel.astype(jnp.int32)).astype(jnp.int32)
-    st = state._replace(
-        x=x,
-        P=P,
-        mask=state.mask | sel,
-        ids=jnp.where(sel, jnp.arange(sel.shape[0], dtype=jnp.int32), state.ids),
-        n=state.n + added,
-        first=jnp.where(sel[:, None], lm_s.astype(state.first.dtype)[None], state.first),
-        seen=jnp.where(sel, 1, state.seen),
-        born=jnp.where(sel, state.step, state.born),
-    )
-    return st, added, jnp.zeros((), jnp.int32)
+        return InitResult(*initialize_indexed(state, z, new, S, one))
+    return InitResult(*initialize_sequential(state, z, meas.ids, new, S, config, one))
 
 
 def robot_nees(state: EkfState, truth: Float[Array, "3"]) -> Float[Array, ""]:

@@ -22,7 +22,15 @@ import numpy as np
 from jaxslam.errors import ConfigError
 from jaxslam.pipelines import _slam_frontend as frontend
 from jaxslam.pipelines.slam_metrics import ate_se2, between_poses, compose_poses, relations_error
-from jaxslam.place.windowed import LoopConfig, loop_candidates, match_candidates
+from jaxslam.place import scancontext as sc
+from jaxslam.place.windowed import (
+    DescriptorLoopConfig,
+    LoopConfig,
+    descriptor_candidates,
+    loop_candidates,
+    match_candidates,
+    match_descriptor_candidates,
+)
 from jaxslam.registration.correlative import CorrelativeConfig, CorrelativeParams
 
 __all__ = [
@@ -32,7 +40,12 @@ __all__ = [
     "IncrementalSlam",
     "frontend_config",
     "run_slam",
+    "LOOP_MODES",
+    "loop_precision",
 ]
+
+
+LOOP_MODES = ("search", "scancontext", "both", "none")
 
 
 @dataclass(frozen=True)
@@ -41,13 +54,16 @@ class SlamConfig:
 
     Attributes:
         odometry: ``"wheel"`` (the log's odometry as the matching prior) or ``"none"``.
-        loops: ``"search"`` or ``"none"``.
+        loops: ``"search"`` (windowed search of older submaps near the estimate), ``"scancontext"``
+            (Scan Context candidates over all older keyframes, verified from the descriptor's
+            yaw), ``"both"`` or ``"none"``.
         backend: ``"jax"`` or ``"gtsam"``.
         max_range, min_range: beams used by the front end (m).
         chunk: scans per compiled ``lax.scan`` call.
         optimize_every: keyframes between incremental loop searches + solves.
         odometry_sigma: (x, y, theta) sigma of a front-end edge (m, m, rad).
         loop_sigma: (x, y, theta) sigma of a loop edge.
+        loop, descriptor: settings of the windowed search and of the Scan Context candidates.
         kernel, kernel_k: robust kernel of loop edges (``jaxslam.posegraph.robust``).
         map_resolution, map_range: occupancy grid cell (m) and beam range used (m).
     """
@@ -65,6 +81,7 @@ class SlamConfig:
         )
     )
     loop: LoopConfig = field(default_factory=LoopConfig)
+    descriptor: DescriptorLoopConfig = field(default_factory=DescriptorLoopConfig)
     odometry_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)
     loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)
     kernel: str = "dcs"
@@ -75,10 +92,8 @@ class SlamConfig:
     def __post_init__(self):
         if self.odometry not in ("wheel", "none"):
             raise ConfigError(f"odometry must be 'wheel' or 'none', got {self.odometry!r}")
-        if self.loops not in ("search", "none"):
-            raise ConfigError(
-                f"loops must be 'search' or 'none' (scancontext: not yet), got {self.loops!r}"
-            )
+        if self.loops not in LOOP_MODES:
+            raise ConfigError(f"loops must be one of {LOOP_MODES}, got {self.loops!r}")
         if self.backend not in ("jax", "gtsam"):
             raise ConfigError(f"backend must be 'jax' or 'gtsam', got {self.backend!r}")
         if self.chunk < 1 or self.optimize_every < 1:
@@ -198,6 +213,7 @@ class IncrementalSlam:
         self.state = frontend.init_jit(fcfg, params, x0)
         self.fe_poses, self.is_key = [np.zeros((1, 3))], [np.ones(1, bool)]
         self.key_points, self.key_mask, self.key_ranges = [pts[None]], [mask[None]], [ranges[None]]
+        self.key_desc = np.zeros((0, 0, 0))  # Scan Context of the keyframes searched so far
         self.estimates = np.zeros((1, 3))  # optimised keyframe poses so far
         self.loops: list = []
         self.tried = 0
@@ -221,7 +237,7 @@ class IncrementalSlam:
         est = self.estimates
         new = compose_poses(est[-1], between_poses(kf_fe[len(est) - 1], kf_fe[len(est) :]))
         self.estimates = np.concatenate([est, new.reshape(-1, 3)])
-        if cfg.loops == "search" and (
+        if cfg.loops != "none" and (
             len(self.estimates) - self.last_opt >= cfg.optimize_every or last
         ):
             self.search()
@@ -239,21 +255,63 @@ class IncrementalSlam:
         return len(self.estimates) - self.last_opt
 
     def search(self) -> None:
-        """Loop search for the keyframes since the last search; solve when one is found."""
+        """Loop search for the keyframes since the last search; solve when one is found.
+
+        Windowed search (``loops`` "search" / "both"): older keyframes near each query's current
+        estimate. Scan Context ("scancontext" / "both"): the best descriptor match among all
+        older keyframes, wherever the estimate puts it; a pair the windowed search already
+        tries (its candidate within ``submap_half`` of one of the query's) is not tried twice.
+        """
+        mode = self.config.loops
         kf_fe = self.keyframe_frontend_poses()
         queries = np.arange(self.last_opt, len(self.estimates))
         pairs = loop_candidates(self.estimates, queries, self.config.loop)
+        pairs = pairs if mode in ("search", "both") else []
+        d_pairs, d_priors = [], np.zeros((0, 3))
+        if mode in ("scancontext", "both"):
+            d_pairs, d_priors = descriptor_candidates(
+                self._descriptors(), queries, self.config.descriptor
+            )
+            h = self.config.loop.submap_half
+            keep = [
+                k
+                for k, (q, c) in enumerate(d_pairs)
+                if not any(q == q2 and abs(c - c2) <= h for q2, c2 in pairs)
+            ]
+            d_pairs, d_priors = [d_pairs[k] for k in keep], d_priors[keep]
         found, n = [], 0
-        if pairs:
+        if pairs or d_pairs:
             kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
             found, n = match_candidates(
                 pairs, self.estimates, kp, km, self.params, self.config.loop
             )
+            d_found, d_n = match_descriptor_candidates(
+                d_pairs, d_priors, self.estimates, kp, km, self.params, self.config.loop,
+                self.config.descriptor,
+            )  # fmt: skip
+            found, n = found + d_found, n + d_n
         self.loops += found
         self.tried += n
         if found:
             self.estimates = self._solve(self.estimates, kf_fe, self.loops)
         self.last_opt = len(self.estimates)
+
+    def _descriptors(self) -> np.ndarray:
+        """Scan Context of every keyframe so far (the new ones computed in padded blocks of 256
+        scans: one compilation for the run)."""
+        kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
+        have, K = self.key_desc.shape[0], kp.shape[0]
+        cfg = self.config.descriptor.scancontext
+        blocks = [self.key_desc] if have else []
+        B = 256
+        for a in range(have, K, B):
+            n = min(B, K - a)
+            pts = np.zeros((B, *kp.shape[1:]), kp.dtype)
+            msk = np.zeros((B, km.shape[1]), bool)
+            pts[:n], msk[:n] = kp[a : a + n], km[a : a + n]
+            blocks.append(np.asarray(sc.descriptors(jnp.asarray(pts), jnp.asarray(msk), cfg))[:n])
+        self.key_desc = np.concatenate(blocks) if blocks else self.key_desc
+        return self.key_desc
 
     def _solve(self, init, kf_fe, loops):
         from jaxslam.posegraph import SolverConfig, from_arrays, optimize, poses_to_array
@@ -456,11 +514,32 @@ class SlamPipeline:
                 m["wheel_relations_trans_m"] = w.translation_mean
                 m["wheel_relations_rot_deg"] = w.rotation_mean
         if self.reference is not None:
+            m.update(loop_precision(r, self.reference))
             m["ate_m"] = ate_se2(r.poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2])
             m["ate_frontend_m"] = ate_se2(
                 r.frontend_poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2]
             )
         return m
+
+
+def loop_precision(
+    r: SlamResult, reference, distance: float = 3.0, trans: float = 0.3, rot_deg: float = 3.0
+) -> dict:
+    """Precision of the accepted loops against reference poses (S, 3) of the scans.
+
+    ``loops_precision``: the fraction whose two scans lie within ``distance`` of each other by the
+    reference (the place-recognition criterion); ``loops_pose_precision``: the fraction whose
+    verified relative pose is within ``trans`` metres and ``rot_deg`` degrees of the reference's
+    (what a pose-graph edge needs). None without loops.
+    """
+    ref = np.asarray(reference, np.float64)
+    if r.loop_edges.shape[0] == 0:
+        return {"loops_precision": None, "loops_pose_precision": None}
+    a, b = r.keyframes[r.loop_edges[:, 0]], r.keyframes[r.loop_edges[:, 1]]
+    near = np.hypot(*(ref[a, :2] - ref[b, :2]).T) < distance
+    err = between_poses(between_poses(ref[a], ref[b]), r.loop_measurements)
+    good = (np.hypot(err[:, 0], err[:, 1]) < trans) & (np.abs(np.degrees(err[:, 2])) < rot_deg)
+    return {"loops_precision": float(near.mean()), "loops_pose_precision": float(good.mean())}
 
 
 def run_slam(log, config: SlamConfig = SlamConfig(), **kw) -> SlamResult:

@@ -240,7 +240,7 @@ class LiveSlam:
                 f"{0 if core is None else core.scans} of {received} received"
                 + (f" ({stream_error})" if stream_error else "")
             )
-        if cfg.loops == "search" and core.pending_keyframes > 0:
+        if cfg.loops != "none" and core.pending_keyframes > 0:
             core.search()
         res = core.finish(
             np.asarray(stamps),

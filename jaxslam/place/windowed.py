@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxslam.place import scancontext as sc
 from jaxslam.registration.correlative import (
     CorrelativeConfig,
     CorrelativeParams,
@@ -25,7 +26,10 @@ from jaxslam.registration.correlative import (
     likelihood_grid,
 )
 
-__all__ = ["LoopConfig", "PairMatches", "loop_candidates", "match_pairs", "match_candidates"]
+__all__ = [
+    "LoopConfig", "PairMatches", "loop_candidates", "match_pairs", "match_candidates",
+    "DescriptorLoopConfig", "descriptor_candidates", "match_descriptor_candidates",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -242,3 +246,82 @@ def _rel(a, b):
     return np.array(
         [c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(b[2] - a[2]), np.cos(b[2] - a[2]))]
     )
+
+
+@dataclass(frozen=True)
+class DescriptorLoopConfig:
+    """Loop candidates from Scan Context descriptors of the keyframes (place recognition: found
+    wherever the estimate has drifted to), verified by the windowed matcher from the descriptor's
+    yaw.
+
+    Attributes:
+        scancontext: descriptor and retrieval settings (``exclude_recent`` in keyframes).
+        threshold: a query's best match is a candidate below this Scan Context distance.
+        every: query every this many keyframes.
+        min_score, min_fitness, min_fitness_back: verification of the match (refined score,
+            fraction of the query's points within the loop config's ``inlier_distance`` of the
+            submap, fraction of the submap's points explained by the query): stricter than the
+            windowed search, whose candidates the estimate already places nearby.
+    """
+
+    scancontext: sc.ScanContextConfig = field(
+        default_factory=lambda: sc.ScanContextConfig.for_2d(20.0, exclude_recent=40)
+    )
+    threshold: float = 0.3
+    every: int = 2
+    min_score: float = 0.6
+    min_fitness: float = 0.6
+    min_fitness_back: float = 0.25
+
+
+def descriptor_candidates(
+    descs: np.ndarray, queries: np.ndarray, config: DescriptorLoopConfig
+) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """``(query, candidate)`` keyframe pairs whose Scan Context distance is below the threshold,
+    and the prior of each: the query's pose in the candidate's frame, ``(0, 0, yaw)``.
+
+    ``descs`` (K, R, S) are the descriptors of keyframes ``0..K-1``; each query sees only the
+    keyframes older than ``scancontext.exclude_recent``. The descriptors are padded to a power
+    of two (at least 256) so that a growing map compiles the retrieval a few times only.
+    """
+    K = descs.shape[0]
+    T = max(256, 1 << (K - 1).bit_length())
+    pad = np.zeros((T, *descs.shape[1:]), descs.dtype)
+    pad[:K] = descs
+    res = sc.retrieve(jnp.asarray(pad), config.scancontext)
+    match, dist = np.asarray(res.match), np.asarray(res.distance)
+    yaw = np.asarray(res.yaw, float)
+    pairs, priors = [], []
+    for q in queries:
+        q = int(q)
+        if q % config.every or match[q] < 0 or not dist[q] < config.threshold:
+            continue
+        pairs.append((q, int(match[q])))
+        priors.append((0.0, 0.0, float(yaw[q])))
+    return pairs, np.asarray(priors, float).reshape(-1, 3)
+
+
+def match_descriptor_candidates(
+    pairs, priors, estimates, key_points, key_mask, params, loop: LoopConfig,
+    config: DescriptorLoopConfig,
+):  # fmt: skip
+    """Verify descriptor candidates by :func:`match_pairs` from their priors.
+
+    Returns:
+        the accepted ``(query, candidate, relative pose candidate->query (3,), score)`` and the
+        number of pairs tried (as :func:`match_candidates`).
+    """
+    if not pairs:
+        return [], 0
+    res = match_pairs(pairs, estimates, key_points, key_mask, params, loop, priors=priors)
+    ok = (
+        (res.score >= config.min_score)
+        & (res.fitness >= config.min_fitness)
+        & (res.fitness_back >= config.min_fitness_back)
+    )
+    accepted = [
+        (int(q), int(c), res.relative[k], float(res.score[k]))
+        for k, (q, c) in enumerate(pairs)
+        if ok[k]
+    ]
+    return accepted, len(pairs)

@@ -40,7 +40,10 @@ import scipy.sparse as sp
 
 from jaxslam.errors import ConfigError
 
-__all__ = ["sparse_solve", "dense_solve", "available_backends", "assemble_csc", "clear_cache"]
+__all__ = [
+    "sparse_solve", "dense_solve", "available_backends", "assemble_csc", "clear_cache",
+    "SparsityPattern",
+]  # fmt: skip
 
 try:  # pragma: no cover - depends on the environment
     import qdldl as _qdldl
@@ -87,7 +90,7 @@ def _block_size(idx_list: list[np.ndarray], n: int) -> int:
     return 1
 
 
-class _Pattern:
+class SparsityPattern:
     """Index map from the flattened factor blocks (+ diagonal) to an upper-triangular CSC.
 
     ``inv`` gives every flattened entry its position in the CSC data array (``nnz``, a dummy slot
@@ -97,8 +100,9 @@ class _Pattern:
     on sphere2500, which a user solving a graph once pays in full).
     """
 
-    def __init__(self, idx_list: list[np.ndarray], n: int):
-        b = _block_size(idx_list, n)
+    def __init__(self, idx_list: list[np.ndarray], n: int, *, blocked: bool = True):
+        # blocked=False forces the scalar builder (same matrix; the reference of the blocked one)
+        b = _block_size(idx_list, n) if blocked else 1
         if b > 1:
             self._init_blocked(idx_list, n, b)
         else:
@@ -196,7 +200,7 @@ class _Pattern:
         return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
 
 
-_CACHE: OrderedDict[tuple, list[_Pattern]] = OrderedDict()
+_CACHE: OrderedDict[tuple, list[SparsityPattern]] = OrderedDict()
 _CACHE_SIZE = 64
 
 
@@ -205,7 +209,7 @@ def clear_cache() -> None:
     _CACHE.clear()
 
 
-def _pattern_flat(idx_f: np.ndarray, shapes: tuple, n: int) -> _Pattern:
+def _pattern_flat(idx_f: np.ndarray, shapes: tuple, n: int) -> SparsityPattern:
     """The cached pattern of these index arrays (given flattened, as floats, in ``shapes``).
 
     Keyed by the shapes, then found by exact comparison with the stored indices (one memcmp-speed
@@ -224,7 +228,7 @@ def _pattern_flat(idx_f: np.ndarray, shapes: tuple, n: int) -> _Pattern:
         size = int(np.prod(shp))
         idx_list.append(idx_f[o : o + size].astype(np.int64).reshape(shp))
         o += size
-    pat = _Pattern(idx_list, n)
+    pat = SparsityPattern(idx_list, n)
     pat.idx_f = np.array(idx_f, copy=True)
     if pats is None:
         pats = _CACHE[key] = []
@@ -235,7 +239,7 @@ def _pattern_flat(idx_f: np.ndarray, shapes: tuple, n: int) -> _Pattern:
     return pat
 
 
-def _pattern(idx_list: list[np.ndarray], n: int) -> _Pattern:
+def _pattern(idx_list: list[np.ndarray], n: int) -> SparsityPattern:
     shapes = tuple(tuple(i.shape) for i in idx_list)
     idx_f = np.concatenate(
         [np.asarray(i, np.float64).reshape(-1) for i in idx_list] + [np.zeros(0)]

@@ -37,7 +37,7 @@ import numpy as np
 from jaxslam._types import Array, Bool, Float, Int
 from jaxslam.errors import ConfigError
 from jaxslam.numerics import safe_norm
-from jaxslam.registration._band import band_match, band_segments, to_segments
+from jaxslam.registration._band import band_match
 from jaxslam.registration._linalg import (
     dof,
     gicp_mahalanobis,
@@ -46,10 +46,9 @@ from jaxslam.registration._linalg import (
     gn_step,
     information,
     kabsch,
-    normal_terms,
-    sum_all,
     sym_matrix,
 )
+from jaxslam.registration._p2plane_band import band_p2plane_sums, fused_band
 from jaxslam.registration.neighbors import (
     BruteForce,
     KDTree,
@@ -205,6 +204,14 @@ class ICPParams(NamedTuple):
     max_correspondence_distance: Float[Array, ""]
     kernel_scale: Float[Array, ""]
 
+    @classmethod
+    def from_config(cls, config: ICPConfig, dtype) -> ICPParams:
+        """The parameters ``icp`` uses when none are given: the config's defaults as arrays."""
+        return cls(
+            jnp.asarray(config.max_correspondence_distance, dtype),
+            jnp.asarray(config.kernel_scale, dtype),
+        )
+
 
 class ICPResult(NamedTuple):
     """Result of :func:`icp` (a pytree; batched under ``vmap``).
@@ -293,62 +300,6 @@ def _cloud_normals(pts, mask, config: ICPConfig, index=None, differentiable=Fals
     )
 
 
-def _fused_band(config: ICPConfig, dim: int) -> bool:
-    s = config.search
-    return dim == 2 and config.method == "p2plane" and isinstance(s, ScanWindow) and s.band
-
-
-def _band_p2plane_sums(
-    src: Cloud, tgt: PreparedTarget, T, params: ICPParams, config: ICPConfig, points=False
-):
-    """Point-to-plane normal equations of a 2D scan pair with the band search, as one fused
-    pass over the (segment, beam) layout: transform, band match, residual, robust weight and the
-    sums are computed per point without materialising (N, 2) arrays (3-4x faster per iteration
-    on the CPU than matching, stacking and summing apart). Equal to :func:`_associate` +
-    :func:`gn_step` up to summation order.
-
-    Returns (pairs, sums): the 6 entries of H and 3 of g (:func:`normal_terms`), then the
-    number of inliers and the sum of their squared point distances (differentiable with respect
-    to the source points when ``points``: the matched points are then carried as well, two more
-    selects per candidate, which the iterations do without).
-    """
-    c, s = T.rotation().unit_complex[0], T.rotation().unit_complex[1]
-    t = T.translation()
-    sx, sy = src.points[:, 0], src.points[:, 1]
-    x = c * sx - s * sy + t[0]
-    y = s * sx + c * sy + t[1]
-    # fields carried through the band's running minimum: the normal and the plane offset
-    # n . q of each target point (zero normal where it has none), so the residual is
-    # n . p - n . q and the matched point itself need not be carried
-    nok = tgt.normal_ok
-    tq = tgt.index.points
-    nx_t, ny_t = jnp.where(nok, tgt.normals[:, 0], 0.0), jnp.where(nok, tgt.normals[:, 1], 0.0)
-    fields = (nx_t, ny_t, nx_t * tq[:, 0] + ny_t * tq[:, 1])
-    r2 = sx * sx + sy * sy
-    qweight = jnp.where(r2 > 0, jax.lax.rsqrt(jnp.where(r2 > 0, r2, 1.0)), 0.0)  # loop-invariant
-    m = band_segments(
-        tgt.index,
-        (x, y),
-        src.mask,
-        config.search,
-        fields,
-        with_index=False,
-        with_points=points,
-        qweight=qweight,
-    )
-    S, L = m.d2.shape
-    xs, ys = to_segments(x, S, L), to_segments(y, S, L)  # with their gradient
-    nx, ny, nq = m.fields
-    maxd2 = params.max_correspondence_distance**2
-    inl = m.qmask & (m.d2 <= maxd2) & ((nx * nx + ny * ny) > 0)
-    r = nx * xs + ny * ys - nq
-    w = jnp.where(inl, robust_weight(config.kernel, r * r, params.kernel_scale), 0.0)
-    pairs, terms = normal_terms([nx, ny, xs * ny - ys * nx], r, w)
-    d2 = (xs - m.px) ** 2 + (ys - m.py) ** 2 if points else m.d2  # m.d2 carries no gradient
-    extra = (inl.astype(x.dtype), jnp.where(inl, d2, 0.0))
-    return pairs, sum_all(terms + extra, (0, 1))
-
-
 def _step_size(T: jaxlie.SE2 | jaxlie.SE3):
     T = jax.lax.stop_gradient(T)
     t = jnp.sqrt(jnp.sum(T.translation() ** 2))
@@ -359,13 +310,6 @@ def _step_size(T: jaxlie.SE2 | jaxlie.SE3):
         c = jnp.clip((jnp.trace(R) - 1) / 2, -1.0, 1.0)
         a = jnp.arccos(c)
     return t, a
-
-
-def _default_params(config: ICPConfig, dtype) -> ICPParams:
-    return ICPParams(
-        jnp.asarray(config.max_correspondence_distance, dtype),
-        jnp.asarray(config.kernel_scale, dtype),
-    )
 
 
 def _associate(
@@ -415,7 +359,7 @@ def _setup(source, target, init, config: ICPConfig, params):
     dim = pts.shape[-1]
     dt = pts.dtype
     if params is None:
-        params = _default_params(config, dt)
+        params = ICPParams.from_config(config, dt)
     params = ICPParams(*(jnp.asarray(x, dt) for x in params))
     if not isinstance(target, PreparedTarget):
         target = prepare_target(Cloud(target.points.astype(dt), target.mask), config)
@@ -441,8 +385,8 @@ def _update(pb: _Problem, T, config: ICPConfig):
     dim = source.points.shape[-1]
     dt = source.points.dtype
     eps, need = _eps_need(config, dim, dt)
-    if _fused_band(config, dim):
-        pairs, sums = _band_p2plane_sums(source, target, T, params, config)
+    if fused_band(config, dim):
+        pairs, sums = band_p2plane_sums(source, target, T, params, config)
         Ts, ok = gn_solve(pairs, sums, 3, 2)
         enough = sums[-2] >= need
     else:
@@ -496,8 +440,8 @@ def _finish(pb: _Problem, state: _LoopState, config: ICPConfig) -> ICPResult:
     dt = source.points.dtype
     eps, need = _eps_need(config, dim, dt)
     nvalid = jnp.sum(source.mask)
-    if _fused_band(config, dim):
-        pairs, sums = _band_p2plane_sums(source, target, T, params, config, points=True)
+    if fused_band(config, dim):
+        pairs, sums = band_p2plane_sums(source, target, T, params, config, points=True)
         info = sym_matrix(pairs, sums, 3)
         ninl = jnp.round(sums[-2]).astype(jnp.int32)
         sum_d2 = sums[-1]
@@ -615,7 +559,7 @@ def icp_batch(
             jnp.broadcast_to(jnp.asarray(g.identity().parameters(), dt), (B, g.parameters_dim))
         )
     if params is None:
-        params = _default_params(config, dt)
+        params = ICPParams.from_config(config, dt)
     p_axes = 0 if jnp.ndim(params.max_correspondence_distance) == 1 else None
     vm = jax.vmap(lambda s, t, i, p: icp(s, t, i, config, p), in_axes=(0, 0, 0, p_axes))
 

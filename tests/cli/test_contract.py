@@ -64,6 +64,9 @@ COMMANDS = {
 COVERED_BY = {
     "demo": "tests/pipelines/test_robot.py::test_demo_maps_drives_plans_and_tracks",
     "ekf": "tests/cli/test_ekf_cli.py::test_ekf_sim_writes_pictures_and_summary",
+    "icp": "tests/registration/test_real_data.py::test_small_gicp_pair_cli_defaults",
+    "pcrnet eval": "tests/registration/test_pcrnet.py::test_eval_cli_quick",
+    "track": "tests/tracking/test_cli.py::test_track_vo_ma_runs_and_scores",
     "odometry": "tests/registration/test_odometry_cli.py::test_kitti_folder_odometry_and_times",
     "slam": "tests/pipelines/test_slam.py::test_slam_cli_ctrl_c_writes_every_output",
 }

@@ -206,13 +206,13 @@ def test_replay_never_unpickles(tmp_path, capsys):
         assert main(["lidar", "replay", str(path), "--out", str(tmp_path / "o")]) == 2
         err = capsys.readouterr().err
         assert "DataFormatError" in err and str(path) in err
-    from jaxslam.cli.lidar import _load_recording
     from jaxslam.errors import DataFormatError
+    from jaxslam.io.recording import read_recording
 
     with pytest.raises(DataFormatError, match="pickled Python objects"):
-        _load_recording(str(f))
+        read_recording(str(f))
     with pytest.raises(DataFormatError):
-        _load_recording(str(g))
+        read_recording(str(g))
     assert not marker.exists()
 
 

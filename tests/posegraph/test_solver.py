@@ -382,7 +382,7 @@ def test_blocked_pattern_matches_scalar_pattern_and_dense(b):
     """Factors on aligned b x b pose blocks (every pose graph) take the blocked pattern builder:
     the same matrix as the scalar builder and as a dense assembly, solved alike by every backend
     (repeated and self-loop edges, unused poses and an empty factor type included)."""
-    from jaxslam.posegraph.linsolve import _Pattern, available_backends, sparse_solve
+    from jaxslam.posegraph.linsolve import SparsityPattern, available_backends, sparse_solve
 
     rng = np.random.default_rng(b)
     nb, F_ = 30, 70
@@ -404,11 +404,10 @@ def test_blocked_pattern_matches_scalar_pattern_and_dense(b):
     for ix, bl in zip(idx, blocks, strict=True):
         for f in range(ix.shape[0]):
             np.add.at(dense, np.ix_(ix[f], ix[f]), bl[f])
-    pat = _Pattern([i.astype(np.int64) for i in idx], n)
+    pat = SparsityPattern([i.astype(np.int64) for i in idx], n)
     assert pat.block == b
-    scalar = _Pattern.__new__(_Pattern)
-    scalar._init_scalar([i.astype(np.int64) for i in idx], n)
-    scalar.n = n
+    scalar = SparsityPattern([i.astype(np.int64) for i in idx], n, blocked=False)
+    assert scalar.block == 1
     flat = np.concatenate([x.reshape(-1) for x in blocks] + [diag])
     U = pat.matrix(flat).toarray()
     np.testing.assert_allclose(U, scalar.matrix(flat).toarray(), atol=1e-12)

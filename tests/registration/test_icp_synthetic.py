@@ -258,12 +258,8 @@ def test_fused_band_normal_equations_equal_numpy():
     the point-to-plane normal equations that NumPy builds from the matches ``band_match``
     returns (its correspondences are checked against a KD-tree in test_neighbors)."""
     from jaxslam.registration._linalg import sym_matrix as _sym_matrix
-    from jaxslam.registration.icp import (
-        PreparedTarget,
-        _band_p2plane_sums,
-        _default_params,
-        prepare_target,
-    )
+    from jaxslam.registration._p2plane_band import band_p2plane_sums
+    from jaxslam.registration.icp import ICPParams, PreparedTarget, prepare_target
     from jaxslam.registration.neighbors import band_match
 
     tgt = _scan()
@@ -280,9 +276,9 @@ def test_fused_band_normal_equations_equal_numpy():
     )
     tg = prepare_target(Cloud(jnp.asarray(tgt), jnp.asarray(mask)), cfg)
     assert isinstance(tg, PreparedTarget)
-    params = _default_params(cfg, jnp.float64)
+    params = ICPParams.from_config(cfg, jnp.float64)
     sums_at = jax.jit(
-        lambda s, T: _band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1]
+        lambda s, T: band_p2plane_sums(Cloud(s, jnp.asarray(mask)), tg, T, params, cfg)[1]
     )
     match = jax.jit(lambda p: band_match(tg.index, p, jnp.asarray(mask), cfg.search))
     for T in (jaxlie.SE2.identity(), jaxlie.SE2.from_xy_theta(0.1, -0.03, 0.02)):

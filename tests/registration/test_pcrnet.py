@@ -196,7 +196,7 @@ def test_configs_reject_bad_values():
     assert pcrnet_config("full").point_widths == (64, 64, 64, 128, 1024)
 
 
-def test_eval_cli_quick(trained, tmp_path):
+def test_eval_cli_quick(trained, tmp_path, capsys):
     from jaxslam.cli.main import main
 
     ck = save_checkpoint(tmp_path / "ck.npz", trained.params, _MODEL, {"num_points": 32})
@@ -205,6 +205,16 @@ def test_eval_cli_quick(trained, tmp_path):
         ["pcrnet", "eval", "--quick", "--checkpoint", str(ck), "--pairs", "8", "--out", str(out)]
     )
     assert rc == 0
+    # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "pcrnet eval")
+    from jaxslam.cli._common import contract_problems
+
+    assert contract_problems(out, "pcrnet eval") == []
+    listed = [o["path"] for o in json.loads((out / "summary.json").read_text())["outputs"]]
+    closing = [
+        ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam pcrnet eval: ")
+    ]
+    assert len(closing) == 1 and f"to {out} (" in closing[0]
+    assert all(p in closing[0] for p in listed)
     s = json.loads((out / "summary.json").read_text())
     for key in (
         "pcrnet_rot_err_deg",

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxslam.cli._common import contract_problems
 from jaxslam.cli.main import main
 from jaxslam.geometry import between_xytheta
 from jaxslam.io.carmen import read_carmen, scans_to_points
@@ -83,13 +84,19 @@ def test_kitti_94_95_cli_defaults(data_file, tmp_path):
         assert d_t <= 0.01
 
 
-def test_small_gicp_pair_cli_defaults(data_file, tmp_path):
+def test_small_gicp_pair_cli_defaults(data_file, tmp_path, capsys):
     from jaxslam.io.pointcloud import read_ply
 
     src_f = data_file("lidar", "small_gicp", "source.ply")
     tgt_f = data_file("lidar", "small_gicp", "target.ply")
     Tref = np.loadtxt(data_file("lidar", "small_gicp", "T_target_source.txt"))
     s, T = _cli_icp(src_f, tgt_f, tmp_path)
+    # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "icp")
+    assert contract_problems(tmp_path, "icp") == []
+    listed = [o["path"] for o in json.loads((tmp_path / "summary.json").read_text())["outputs"]]
+    closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam icp: ")]
+    assert len(closing) == 1 and f"to {tmp_path} (" in closing[0]
+    assert all(p in closing[0] for p in listed)
     et, er = _err(T, Tref)
     Tsg = _small_gicp(read_ply(src_f).points, read_ply(tgt_f).points, "PLANE_ICP")
     sg_t, sg_r = _err(Tsg, Tref)

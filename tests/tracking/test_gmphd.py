@@ -292,11 +292,12 @@ def test_running_merge_gradient_matches_finite_differences():
 def test_running_shares_equal_a_replay_of_stonesoups_pairwise_updates():
     """Each member's share of its merged moments, from the merging loop and from the closed form
     used for the derivative, against a NumPy replay of the pairwise updates (clipping at 1)."""
-    from jaxslam.tracking.mixture import _running_groups, _running_shares_closed, spd_inverse
+    from jaxslam.tracking._merging import running_groups, running_shares_closed
+    from jaxslam.tracking.mixture import spd_inverse
 
     w, means, covs, mask = _random_candidates(4)
     w = jnp.asarray(w) * 1.5  # more clipping at the cap
-    label, ref, coef, count = _running_groups(
+    label, ref, coef, count = running_groups(
         w, jnp.asarray(means), spd_inverse(jnp.asarray(covs)), jnp.asarray(mask), 4.0, 1.0, w
     )
     assert bool(jnp.all((label >= 0) == jnp.asarray(mask)))
@@ -320,7 +321,7 @@ def test_running_shares_equal_a_replay_of_stonesoups_pairwise_updates():
             plain[i] = W[i] / W[order].sum()
     assert np.abs(shares - plain).max() > 1e-3  # the clipping changes the shares here
     np.testing.assert_allclose(np.asarray(coef), shares, rtol=1e-12, atol=1e-15)
-    closed = _running_shares_closed(w, jnp.asarray(seq), ref, label >= 0, jnp.asarray(1.0, w.dtype))
+    closed = running_shares_closed(w, jnp.asarray(seq), ref, label >= 0, jnp.asarray(1.0, w.dtype))
     np.testing.assert_allclose(np.asarray(closed), shares, rtol=1e-12, atol=1e-15)
 
 
