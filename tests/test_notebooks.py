@@ -49,10 +49,19 @@ def _execute(path: Path, tmp_path: Path, data_file, monkeypatch) -> None:
     assert any(c.get("outputs") for c in nb.cells if c.cell_type == "code")
 
 
+# Notebooks executed only with `-m slow` (each over a minute of compilation on the 2-core CI
+# machine): what they run is checked by faster tests, and their code by the static check below.
+# robot: run_robot_demo with the same seed and checks as tests/pipelines/test_robot.py's demo;
+# tracking: GM-PHD / ET-GM-PHD runs and the variable-pD laser scenario, as tests/tracking.
+SLOW_NOTEBOOKS = {"robot", "tracking"}
+
+
 def _notebook_class(path: Path) -> type:
     def test_notebook_executes(self, tmp_path, data_file, monkeypatch):
         _execute(path, tmp_path, data_file, monkeypatch)
 
+    if path.stem in SLOW_NOTEBOOKS:
+        test_notebook_executes = pytest.mark.slow(test_notebook_executes)
     return type(f"TestNotebook_{path.stem}", (), {"test_notebook_executes": test_notebook_executes})
 
 
@@ -62,3 +71,38 @@ for _path in NOTEBOOKS:
 
 def test_every_notebook_is_collected():
     assert len(NOTEBOOKS) >= 6
+
+
+def _code_cells(path: Path) -> list[str]:
+    import json
+
+    cells = json.loads(path.read_text())["cells"]
+    return ["".join(c["source"]) for c in cells if c["cell_type"] == "code"]
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_code_parses_and_its_jaxslam_names_exist(path):
+    """Every code cell is valid Python (IPython magics aside) and every name a cell imports from
+    ``jaxslam`` exists: a renamed or removed API fails here in a second, before the notebook runs."""
+    import ast
+    import importlib
+    import importlib.util
+
+    imported = 0
+    for src in _code_cells(path):
+        lines = [ln for ln in src.splitlines() if not ln.lstrip().startswith(("%", "!"))]
+        tree = ast.parse("\n".join(lines))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("jaxslam"):
+                mod = importlib.import_module(node.module)
+                for a in node.names:
+                    assert hasattr(mod, a.name) or importlib.util.find_spec(
+                        f"{node.module}.{a.name}"
+                    ), f"{path.name}: {node.module}.{a.name}"
+                    imported += 1
+            elif isinstance(node, ast.Import):
+                for a in node.names:
+                    if a.name.startswith("jaxslam"):
+                        importlib.import_module(a.name)
+                        imported += 1
+    assert imported > 0, f"{path.name} imports nothing from jaxslam"

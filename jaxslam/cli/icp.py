@@ -47,12 +47,14 @@ def register(subparsers) -> None:
 
 def _prepare(points, voxel: float):
     """Downsample in JAX, compact on the host, pad to a multiple of 4096 (fewer compilations)."""
+    import jax
     import jax.numpy as jnp
     import numpy as np
 
     from jaxslam.registration import voxel_downsample
 
-    ds = voxel_downsample(jnp.asarray(points), None, voxel, len(points))
+    # one compiled program (eagerly its ops would compile one by one)
+    ds = jax.jit(voxel_downsample, static_argnums=3)(jnp.asarray(points), None, voxel, len(points))
     pts = np.asarray(ds.points)[np.asarray(ds.mask)]
     cap = max(4096, -(-len(pts) // 4096) * 4096)
     out = np.zeros((cap, 3))

@@ -94,7 +94,7 @@ def run(args) -> int:
     path = _resolve_log(args.log)  # a missing log answers before the heavy imports
     import numpy as np
 
-    from jaxslam.cli._common import prepare_out, write_summary
+    from jaxslam.cli._common import StageBar, prepare_out, write_summary
     from jaxslam.errors import ConfigError
     from jaxslam.io.atomic import atomic_path
     from jaxslam.io.carmen import read_carmen
@@ -133,7 +133,11 @@ def run(args) -> int:
         n_estimators=args.n_estimators,
         train=train,
     )
-    res = LP.detect_loops(log, options)
+    bar = StageBar("jaxslam loops", LP.loop_stages(options))
+    try:
+        res = LP.detect_loops(log, options, stage=bar)
+    finally:
+        bar.close()
     summary = {"log": str(path), **res.summary()}
     if names is not None:
         summary["train_logs"] = names

@@ -13,6 +13,7 @@ return NumPy results for the CLI, the notebook and the benchmark:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import NamedTuple
@@ -35,6 +36,7 @@ __all__ = [
     "adaboost_loops",
     "pair_matrix_features",
     "LoopOptions",
+    "loop_stages",
     "LoopDetection",
     "detect_loops",
 ]
@@ -265,12 +267,26 @@ class LoopDetection(NamedTuple):
             ]  # fmt: skip
 
 
-def detect_loops(log, options: LoopOptions = LoopOptions()) -> LoopDetection:
+def loop_stages(options: LoopOptions) -> list[str]:
+    """The named stages :func:`detect_loops` reports, in order, for these options."""
+    o = options
+    stages = ["odometry"] if (o.verifying or o.method == "search") else []
+    stages.append("train + detect" if o.method == "adaboost" else "detect")
+    if o.verifying and o.method != "search":
+        stages.append("verify")
+    return stages
+
+
+def detect_loops(
+    log, options: LoopOptions = LoopOptions(), stage: Callable[[str], None] | None = None
+) -> LoopDetection:
     """Loop detection over a CARMEN log (:class:`jaxslam.io.carmen.CarmenLog`), verified on request.
 
     The log's own poses are the reference only (corrected logs): they are never an input. The
     search and the verification place scans by :func:`jaxslam.place.verify.laser_odometry`.
+    ``stage(name)`` is called as each of :func:`loop_stages` begins (a progress bar).
     """
+    stage = stage or (lambda name: None)
     import time
 
     from jaxslam.io.carmen import scans_to_points
@@ -289,6 +305,7 @@ def detect_loops(log, options: LoopOptions = LoopOptions()) -> LoopDetection:
     pts, mask = scans_to_points(log, max_range=o.max_range)
     odo = None
     if o.verifying or o.method == "search":
+        stage("odometry")
         ts = time.perf_counter()
         opts, omask = scans_to_points(log, max_range=80.0)  # every return (the sensor's range)
         odo, _ = V.laser_odometry(opts, omask, o.odometry)
@@ -296,6 +313,7 @@ def detect_loops(log, options: LoopOptions = LoopOptions()) -> LoopDetection:
         info["odometry_time_s"] = time.perf_counter() - ts
     pr = roc = None
     td = time.perf_counter()
+    stage("train + detect" if o.method == "adaboost" else "detect")
     if o.method == "scancontext":
         thr = 0.3 if o.threshold is None else o.threshold
         cfg = sc.ScanContextConfig.for_2d(
@@ -367,6 +385,7 @@ def detect_loops(log, options: LoopOptions = LoopOptions()) -> LoopDetection:
     fit, rmse = np.full(Q, np.nan), np.full(Q, np.nan)
     accepted = np.asarray(res.accepted, bool)
     if o.verifying:
+        stage("verify")
         tv = time.perf_counter()
         cand = np.ones(Q, bool) if prefilter is None else np.asarray(prefilter, bool)
         idx = np.flatnonzero(cand)

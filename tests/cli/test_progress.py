@@ -87,3 +87,22 @@ def test_tracking_runs_in_groups():
     assert s["runs"] == 3 and s["filter"] == "GM-PHD" and s["ospa_cutoff_m"] == 100.0
     # the curve is the mean over the three runs, not over the padded four
     np.testing.assert_allclose(f.ospa_curve.mean(), f.ospa_per_run.mean(), rtol=1e-5)
+
+
+def test_loops_stages_are_the_ones_reported(data_file):
+    """``jaxslam loops`` shows the stages ``loop_stages`` lists; ``detect_loops`` reports exactly
+    those, in order (Scan Context without verification here: one cheap stage; the verified and
+    search paths add their odometry and verification, as listed)."""
+    from jaxslam.io.carmen import read_carmen
+    from jaxslam.place.loops import LoopOptions, detect_loops, loop_stages
+
+    assert loop_stages(LoopOptions(method="search")) == ["odometry", "detect"]
+    assert loop_stages(LoopOptions(method="scancontext", verify=True)) == [
+        "odometry", "detect", "verify",
+    ]  # fmt: skip
+    assert loop_stages(LoopOptions(method="adaboost", verify=False)) == ["train + detect"]
+    log = read_carmen(data_file("lidar", "carmen2d", "aces-corrected.log.gz"), max_scans=80)
+    opts = LoopOptions(method="scancontext", verify=False, exclude_recent=20)
+    seen = []
+    res = detect_loops(log, opts, stage=seen.append)
+    assert seen == loop_stages(opts) == ["detect"] and len(res.query) > 0

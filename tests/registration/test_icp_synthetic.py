@@ -108,7 +108,7 @@ def test_fitness_rmse_and_information(icp3):
     def cost(delta):
         return 0.5 * jnp.sum((jaxlie.SE3.exp(delta).apply(pts) - jnp.asarray(tgt)) ** 2)
 
-    H = jax.hessian(cost)(jnp.zeros(6))
+    H = jax.jit(jax.hessian(cost))(jnp.zeros(6))
     np.testing.assert_allclose(np.asarray(r0.information), np.asarray(H), rtol=1e-6, atol=1e-6)
 
 
@@ -328,7 +328,9 @@ def test_robust_kernels_reject_outliers():
     for kern in ("none", "huber", "geman_mcclure"):
         cfg = ICPConfig(method="p2p", kernel=kern, kernel_scale=0.05, max_correspondence_distance=5.0,
                         search=BruteForce(), max_iterations=80, translation_eps=1e-9, rotation_eps=1e-9)  # fmt: skip
-        r = icp(Cloud(jnp.asarray(src), ones), Cloud(jnp.asarray(tgt), ones), None, cfg)
+        r = jax.jit(lambda s, t, cfg=cfg: icp(Cloud(s, ones), Cloud(t, ones), None, cfg))(
+            jnp.asarray(src), jnp.asarray(tgt)
+        )
         errs[kern] = _pose_err(r.transform, T2)
     assert errs["none"] > 0.02
     for kern in ("huber", "geman_mcclure"):
@@ -410,8 +412,9 @@ def test_icp_batch_chunks_equal_full_vmap(scan_pairs):
     cfg = scan_config(ANG[0], ANG[1] - ANG[0], max_iterations=15)
     mask = np.ones((B, N2), bool)
     tg = np.broadcast_to(tgt, srcs.shape)
-    full = icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg)
-    chunked = icp_batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg, chunk=2)
+    batch = jax.jit(icp_batch, static_argnames=("config", "chunk"))  # eagerly: ~140 programs
+    full = batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg)
+    chunked = batch(Cloud(srcs, mask), Cloud(tg, mask), None, cfg, chunk=2)
     np.testing.assert_allclose(
         np.asarray(chunked.transform.parameters()),
         np.asarray(full.transform.parameters()),

@@ -47,7 +47,7 @@ def test_brute_force_equals_kdtree(reference):
 def test_voxel_hash_exact_within_its_radius(reference, block, cell):
     d_ref, j_ref = reference
     s = VoxelHash(cell_size=cell, capacity=64, block=block, chunk=128)
-    idx = build_index(jnp.asarray(TGT), jnp.asarray(TMASK), s)
+    idx = _build(TGT, TMASK, s)
     j, d2 = jax.jit(lambda q: nearest(idx, q, s))(QRY)
     j, d = np.asarray(j), np.sqrt(np.asarray(d2))
     radius = cell if block == 3 else cell / 2
@@ -164,12 +164,12 @@ def test_kdtree_search_equals_sklearn_under_jit_and_vmap():
     valid = np.flatnonzero(tmask)
     dd, jj = NearestNeighbors(n_neighbors=12, algorithm="brute").fit(tgt[valid]).kneighbors(q)
     s = KDTree()
-    idx = build_index(jnp.asarray(tgt), jnp.asarray(tmask), s)
+    idx = _build(tgt, tmask, s)
     j, d2 = jax.jit(lambda i, x: nearest(i, x, s))(idx, jnp.asarray(q))
     np.testing.assert_array_equal(np.asarray(j), valid[jj[:, 0]])
     np.testing.assert_allclose(np.sqrt(np.asarray(d2)), dd[:, 0], rtol=1e-12)
     sr = KDTree(radius=1.0)
-    j, d2 = nearest(idx, jnp.asarray(q), sr)
+    j, d2 = jax.jit(lambda i, x: nearest(i, x, sr))(idx, jnp.asarray(q))
     near = dd[:, 0] <= 1.0
     assert 20 < near.sum() < len(q) - 20
     np.testing.assert_array_equal(np.asarray(j)[near], valid[jj[near, 0]])
@@ -197,7 +197,10 @@ def test_knn_normals_equal_numpy_pca():
     mask = np.ones(len(pts), bool)
     mask[::9] = False
     s = VoxelHash(cell_size=0.3, capacity=8, block=3, exact=True)
-    n, ok = estimate_normals(jnp.asarray(pts), jnp.asarray(mask), s, k=10, knn=True)
+    # jitted: eagerly its ops dispatch one by one (4x slower here)
+    n, ok = jax.jit(lambda p, m: estimate_normals(p, m, s, k=10, knn=True))(
+        jnp.asarray(pts), jnp.asarray(mask)
+    )
     valid = np.flatnonzero(mask)
     _, jj = cKDTree(pts[valid]).query(pts[valid], k=10)
     nb = pts[valid][jj]
@@ -247,13 +250,14 @@ def test_voxel_downsample_equals_numpy(dim):
     pts = RNG.uniform(-3, 3, (2000, dim))
     mask = RNG.random(2000) > 0.2
     ref = _np_voxel(pts[mask], 0.5)
-    out = voxel_downsample(jnp.asarray(pts), jnp.asarray(mask), 0.5, 4096)
+    down = jax.jit(voxel_downsample, static_argnums=3)
+    out = down(jnp.asarray(pts), jnp.asarray(mask), 0.5, 4096)
     got = np.asarray(out.points)[np.asarray(out.mask)]
     assert int(out.num_voxels) == len(ref) == len(got)
     key = lambda a: np.lexsort(a.T[::-1])  # noqa: E731
     np.testing.assert_allclose(got[key(got)], ref[key(ref)], atol=1e-12)
     # capacity overflow: only the first C voxels are kept and the count says how many exist
-    small = voxel_downsample(jnp.asarray(pts), jnp.asarray(mask), 0.5, 10)
+    small = down(jnp.asarray(pts), jnp.asarray(mask), 0.5, 10)
     assert int(small.mask.sum()) == 10 and int(small.num_voxels) == len(ref)
 
 
@@ -261,7 +265,7 @@ def test_voxel_downsample_equals_numpy(dim):
 def test_smallest_eigvec_matches_eigh(d):
     A = RNG.normal(size=(200, d, d))
     C = A @ np.swapaxes(A, 1, 2) + 1e-3 * np.eye(d)
-    v = np.asarray(smallest_eigvec(jnp.asarray(C)))
+    v = np.asarray(jax.jit(smallest_eigvec)(jnp.asarray(C)))
     w, V = np.linalg.eigh(C)
     cos = np.abs(np.sum(v * V[:, :, 0], -1))
     np.testing.assert_allclose(cos, 1.0, atol=1e-6)
@@ -276,7 +280,9 @@ def test_normals_of_a_plane(search):
     v = np.cross(n, u)
     ab = RNG.uniform(-2, 2, (800, 2))
     pts = ab[:, :1] * u + ab[:, 1:] * v + 1.0 * n + RNG.normal(0, 1e-3, (800, 1)) * n
-    normals, ok = estimate_normals(jnp.asarray(pts), jnp.ones(800, bool), search, k=10)
+    normals, ok = jax.jit(lambda p, m: estimate_normals(p, m, search, k=10))(
+        jnp.asarray(pts), jnp.ones(800, bool)
+    )
     cos = np.abs(np.asarray(normals)[np.asarray(ok)] @ n)
     assert np.asarray(ok).mean() > 0.95
     assert np.median(cos) > 0.999 and cos.min() > 0.99
@@ -337,13 +343,14 @@ def test_band_beyond_the_scan_edge_finds_nothing_there(segment_beams):
     inc = np.pi / n
     ang = -np.pi / 2 + inc * np.arange(n)
     tgt = 4.0 * np.stack([np.cos(ang), np.sin(ang)], -1)  # a circle: rotations map beams onto beams
+    s = ScanWindow(ang[0], inc, half_width=4, band=True, segment_beams=segment_beams)
+    idx = _build(tgt, np.ones(n, bool), s)
+    match = jax.jit(lambda i, x: band_match(i, x, jnp.ones(n, bool), s))  # one program, 5 rotations
     for beams in (40, -40, 100, -100, 170):
         th = beams * inc
         R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
         q = tgt @ R.T  # query i sits on target beam i + beams
-        s = ScanWindow(ang[0], inc, half_width=4, band=True, segment_beams=segment_beams)
-        idx = build_index(jnp.asarray(tgt), jnp.ones(n, bool), s)
-        j, d2, _, _ = band_match(idx, jnp.asarray(q), jnp.ones(n, bool), s)
+        j, d2, _, _ = match(idx, jnp.asarray(q))
         j, d2 = np.asarray(j), np.asarray(d2)
         own = np.arange(n) + beams  # the target beam each query sits on
         inside = (own >= 0) & (own < n)

@@ -160,10 +160,8 @@ def test_kitti_gicp_library_equals_small_gicp_float64(data_file):
     from jaxslam.registration import icp, lidar_config, prepare_target, voxel_downsample
 
     f94, f95, gt = _kitti_pair(data_file)
-    ds = [
-        voxel_downsample(jnp.asarray(read_kitti_bin(f).points), None, 0.25, 24576)
-        for f in (f94, f95)
-    ]
+    down = jax.jit(voxel_downsample, static_argnums=3)  # one program for both clouds
+    ds = [down(jnp.asarray(read_kitti_bin(f).points), None, 0.25, 24576) for f in (f94, f95)]
     (tp, tm), (sp, sm) = ((np.asarray(d.points), np.asarray(d.mask)) for d in ds)
     assert tp.dtype == np.float64
     T = small_gicp.PointCloud(tp[tm])
@@ -184,7 +182,7 @@ def test_kitti_gicp_library_equals_small_gicp_float64(data_file):
         translation_eps=1e-3,
         rotation_eps=float(np.radians(0.1)),
     )
-    tg = prepare_target(Cloud(jnp.asarray(tp), jnp.asarray(tm)), cfg)
+    tg = jax.jit(lambda p, m: prepare_target(Cloud(p, m), cfg))(jnp.asarray(tp), jnp.asarray(tm))
     r = jax.jit(lambda s, m, t: icp(Cloud(s, m), t, None, cfg))(
         jnp.asarray(sp), jnp.asarray(sm), tg
     )
