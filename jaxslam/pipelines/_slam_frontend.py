@@ -156,3 +156,12 @@ def run(
 # one compilation per front-end configuration and chunk shape, shared by every run in the process
 run_chunk = jax.jit(run, static_argnames="config")
 init_jit = jax.jit(init, static_argnames="config")
+
+
+def pad_chunk(X, a: int, C: int):
+    """Scans ``a .. a+C`` padded with copies of the last scan (their outputs are dropped)."""
+    x = jax.tree.map(lambda v: v[a : a + C], X)
+    k = x.points.shape[0]
+    if k < C:
+        x = jax.tree.map(lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], C - k, 0)]), x)
+    return x

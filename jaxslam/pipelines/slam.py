@@ -21,12 +21,19 @@ import numpy as np
 
 from jaxslam.errors import ConfigError
 from jaxslam.pipelines import _slam_frontend as frontend
-from jaxslam.pipelines.slam_metrics import ate_se2, between_poses, compose_poses, relations_error
-from jaxslam.place import scancontext as sc
+from jaxslam.pipelines._slam_graph import solve_keyframe_graph
+from jaxslam.pipelines.slam_metrics import (
+    ate_se2,
+    between_poses,
+    compose_poses,
+    loop_precision,
+    relations_error,
+)
 from jaxslam.place.windowed import (
     DescriptorLoopConfig,
     LoopConfig,
     descriptor_candidates,
+    keyframe_descriptors,
     loop_candidates,
     match_candidates,
     match_descriptor_candidates,
@@ -41,7 +48,6 @@ __all__ = [
     "frontend_config",
     "run_slam",
     "LOOP_MODES",
-    "loop_precision",
 ]
 
 
@@ -181,15 +187,6 @@ class SlamResult:
         return out
 
 
-def _chunk(X, a: int, C: int):
-    """Scans ``a .. a+C`` padded with copies of the last scan (their outputs are dropped)."""
-    x = jax.tree.map(lambda v: v[a : a + C], X)
-    k = x.points.shape[0]
-    if k < C:
-        x = jax.tree.map(lambda v: jnp.concatenate([v, jnp.repeat(v[-1:], C - k, 0)]), x)
-    return x
-
-
 class IncrementalSlam:
     """The pipeline's loop body, fed scan chunks as they come (the log path and the live path).
 
@@ -269,16 +266,13 @@ class IncrementalSlam:
         pairs = pairs if mode in ("search", "both") else []
         d_pairs, d_priors = [], np.zeros((0, 3))
         if mode in ("scancontext", "both"):
-            d_pairs, d_priors = descriptor_candidates(
-                self._descriptors(), queries, self.config.descriptor
+            self.key_desc = keyframe_descriptors(
+                self.key_desc, self.key_points, self.key_mask, self.config.descriptor
             )
-            h = self.config.loop.submap_half
-            keep = [
-                k
-                for k, (q, c) in enumerate(d_pairs)
-                if not any(q == q2 and abs(c - c2) <= h for q2, c2 in pairs)
-            ]
-            d_pairs, d_priors = [d_pairs[k] for k in keep], d_priors[keep]
+            d_pairs, d_priors = descriptor_candidates(
+                self.key_desc, queries, self.config.descriptor, tried=pairs,
+                submap_half=self.config.loop.submap_half,
+            )  # fmt: skip
         found, n = [], 0
         if pairs or d_pairs:
             kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
@@ -293,54 +287,8 @@ class IncrementalSlam:
         self.loops += found
         self.tried += n
         if found:
-            self.estimates = self._solve(self.estimates, kf_fe, self.loops)
+            self.estimates = solve_keyframe_graph(self.estimates, kf_fe, self.loops, self.config)
         self.last_opt = len(self.estimates)
-
-    def _descriptors(self) -> np.ndarray:
-        """Scan Context of every keyframe so far (the new ones computed in padded blocks of 256
-        scans: one compilation for the run)."""
-        kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
-        have, K = self.key_desc.shape[0], kp.shape[0]
-        cfg = self.config.descriptor.scancontext
-        blocks = [self.key_desc] if have else []
-        B = 256
-        for a in range(have, K, B):
-            n = min(B, K - a)
-            pts = np.zeros((B, *kp.shape[1:]), kp.dtype)
-            msk = np.zeros((B, km.shape[1]), bool)
-            pts[:n], msk[:n] = kp[a : a + n], km[a : a + n]
-            blocks.append(np.asarray(sc.descriptors(jnp.asarray(pts), jnp.asarray(msk), cfg))[:n])
-        self.key_desc = np.concatenate(blocks) if blocks else self.key_desc
-        return self.key_desc
-
-    def _solve(self, init, kf_fe, loops):
-        from jaxslam.posegraph import SolverConfig, from_arrays, optimize, poses_to_array
-
-        if len(loops) == 0:
-            return init
-        K = kf_fe.shape[0]
-        oi, oj = np.arange(K - 1), np.arange(1, K)
-        om = between_poses(kf_fe[:-1], kf_fe[1:])
-        info_o = np.diag(1.0 / np.square(self.config.odometry_sigma))
-        info_l = np.diag(1.0 / np.square(self.config.loop_sigma))
-        li = np.array([c for _, c, _, _ in loops], int).reshape(-1)
-        lj = np.array([q for q, _, _, _ in loops], int).reshape(-1)
-        lm = np.array([m for _, _, m, _ in loops]).reshape(-1, 3)
-        ei, ej = np.concatenate([oi, li]), np.concatenate([oj, lj])
-        meas = np.concatenate([om, lm])
-        info = np.concatenate(
-            [np.repeat(info_o[None], len(oi), 0), np.repeat(info_l[None], len(li), 0)]
-        )
-        robust = np.concatenate([np.zeros(len(oi), bool), np.ones(len(li), bool)])
-        g = from_arrays(
-            poses=init, edge_i=ei, edge_j=ej, edge_meas=meas, edge_info=info, robust_mask=robust
-        )
-        res = optimize(
-            g,
-            SolverConfig(kernel=self.config.kernel, kernel_k=self.config.kernel_k),
-            backend=self.config.backend,
-        )
-        return poses_to_array(res.values.poses)[: init.shape[0]]
 
     def finish(
         self,
@@ -358,7 +306,11 @@ class IncrementalSlam:
         fe = np.concatenate(self.fe_poses)
         key = self.keyframe_index()
         kf_fe = fe[key]
-        estimates = self._solve(self.estimates, kf_fe, self.loops) if self.loops else self.estimates
+        estimates = (
+            solve_keyframe_graph(self.estimates, kf_fe, self.loops, self.config)
+            if self.loops
+            else self.estimates
+        )
         S = fe.shape[0]
         owner = np.searchsorted(key, np.arange(S), side="right") - 1
         poses = compose_poses(estimates[owner], between_poses(kf_fe[owner], fe))
@@ -477,7 +429,10 @@ class SlamPipeline:
             tc = time.perf_counter()
             last = a + k >= S
             core.add(
-                _chunk(X, a, C), k, (pts[a : a + k], mask[a : a + k], ranges[a : a + k]), last=last
+                frontend.pad_chunk(X, a, C),
+                k,
+                (pts[a : a + k], mask[a : a + k], ranges[a : a + k]),
+                last=last,
             )
             if a == 1:
                 compile_s = max(time.perf_counter() - tc, 0.0)
@@ -514,32 +469,12 @@ class SlamPipeline:
                 m["wheel_relations_trans_m"] = w.translation_mean
                 m["wheel_relations_rot_deg"] = w.rotation_mean
         if self.reference is not None:
-            m.update(loop_precision(r, self.reference))
+            m.update(loop_precision(r.keyframes, r.loop_edges, r.loop_measurements, self.reference))
             m["ate_m"] = ate_se2(r.poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2])
             m["ate_frontend_m"] = ate_se2(
                 r.frontend_poses[:, :2], np.asarray(self.reference)[: len(r.poses), :2]
             )
         return m
-
-
-def loop_precision(
-    r: SlamResult, reference, distance: float = 3.0, trans: float = 0.3, rot_deg: float = 3.0
-) -> dict:
-    """Precision of the accepted loops against reference poses (S, 3) of the scans.
-
-    ``loops_precision``: the fraction whose two scans lie within ``distance`` of each other by the
-    reference (the place-recognition criterion); ``loops_pose_precision``: the fraction whose
-    verified relative pose is within ``trans`` metres and ``rot_deg`` degrees of the reference's
-    (what a pose-graph edge needs). None without loops.
-    """
-    ref = np.asarray(reference, np.float64)
-    if r.loop_edges.shape[0] == 0:
-        return {"loops_precision": None, "loops_pose_precision": None}
-    a, b = r.keyframes[r.loop_edges[:, 0]], r.keyframes[r.loop_edges[:, 1]]
-    near = np.hypot(*(ref[a, :2] - ref[b, :2]).T) < distance
-    err = between_poses(between_poses(ref[a], ref[b]), r.loop_measurements)
-    good = (np.hypot(err[:, 0], err[:, 1]) < trans) & (np.abs(np.degrees(err[:, 2])) < rot_deg)
-    return {"loops_precision": float(near.mean()), "loops_pose_precision": float(good.mean())}
 
 
 def run_slam(log, config: SlamConfig = SlamConfig(), **kw) -> SlamResult:

@@ -17,6 +17,7 @@ from jaxslam.errors import ConfigError
 from jaxslam.geometry import between_poses, compose_poses
 
 __all__ = [
+    "loop_precision",
     "RelationsError", "poses_at_stamps", "relations_error", "align_se2", "ate_se2", "compose_poses",
     "between_poses",
 ]  # fmt: skip
@@ -142,3 +143,27 @@ def ate_se2(est_xy: np.ndarray, ref_xy: np.ndarray) -> float:
     est_xy, ref_xy = np.asarray(est_xy, np.float64), np.asarray(ref_xy, np.float64)
     R, t = align_se2(est_xy, ref_xy)
     return float(np.sqrt(np.mean(np.sum((est_xy @ R.T + t - ref_xy) ** 2, axis=1))))
+
+
+def loop_precision(
+    keyframes, loop_edges, loop_measurements, reference, distance: float = 3.0,
+    trans: float = 0.3, rot_deg: float = 3.0,
+) -> dict:  # fmt: skip
+    """Precision of accepted loops against reference poses (S, 3) of the scans.
+
+    ``keyframes`` (K,) scan index of each keyframe; ``loop_edges`` (L, 2) keyframe pairs
+    (candidate, query); ``loop_measurements`` (L, 3) the query's verified pose in the candidate's
+    frame. ``loops_precision``: the fraction whose two scans lie within ``distance`` of each other
+    by the reference (the place-recognition criterion); ``loops_pose_precision``: the fraction
+    whose verified relative pose is within ``trans`` metres and ``rot_deg`` degrees of the
+    reference's (what a pose-graph edge needs). None without loops.
+    """
+    ref = np.asarray(reference, np.float64)
+    edges = np.asarray(loop_edges, int).reshape(-1, 2)
+    if edges.shape[0] == 0:
+        return {"loops_precision": None, "loops_pose_precision": None}
+    a, b = np.asarray(keyframes)[edges[:, 0]], np.asarray(keyframes)[edges[:, 1]]
+    near = np.hypot(*(ref[a, :2] - ref[b, :2]).T) < distance
+    err = between_poses(between_poses(ref[a], ref[b]), np.asarray(loop_measurements))
+    good = (np.hypot(err[:, 0], err[:, 1]) < trans) & (np.abs(np.degrees(err[:, 2])) < rot_deg)
+    return {"loops_precision": float(near.mean()), "loops_pose_precision": float(good.mean())}

@@ -29,6 +29,7 @@ from jaxslam.registration.correlative import (
 __all__ = [
     "LoopConfig", "PairMatches", "loop_candidates", "match_pairs", "match_candidates",
     "DescriptorLoopConfig", "descriptor_candidates", "match_descriptor_candidates",
+    "keyframe_descriptors",
 ]  # fmt: skip
 
 
@@ -274,15 +275,36 @@ class DescriptorLoopConfig:
     min_fitness_back: float = 0.25
 
 
+def keyframe_descriptors(have: np.ndarray, key_points, key_mask, config: DescriptorLoopConfig):
+    """Scan Context of every keyframe: ``have`` (k, R, S) for the first k (may be empty), the rest
+    computed from the lists of keyframe blocks ``key_points`` / ``key_mask`` ((n, N, 2) / (n, N)
+    arrays) in padded blocks of 256 (one compilation for a whole run)."""
+    kp, km = np.concatenate(key_points), np.concatenate(key_mask)
+    k, K = (have.shape[0] if have.ndim == 3 else 0), kp.shape[0]
+    blocks = [have] if k else []
+    B = 256
+    for a in range(k, K, B):
+        n = min(B, K - a)
+        pts = np.zeros((B, *kp.shape[1:]), kp.dtype)
+        msk = np.zeros((B, km.shape[1]), bool)
+        pts[:n], msk[:n] = kp[a : a + n], km[a : a + n]
+        d = sc.descriptors(jnp.asarray(pts), jnp.asarray(msk), config.scancontext)
+        blocks.append(np.asarray(d)[:n])
+    return np.concatenate(blocks) if blocks else have
+
+
 def descriptor_candidates(
-    descs: np.ndarray, queries: np.ndarray, config: DescriptorLoopConfig
-) -> tuple[list[tuple[int, int]], np.ndarray]:
+    descs: np.ndarray, queries: np.ndarray, config: DescriptorLoopConfig, tried=(),
+    submap_half: int = 0,
+) -> tuple[list[tuple[int, int]], np.ndarray]:  # fmt: skip
     """``(query, candidate)`` keyframe pairs whose Scan Context distance is below the threshold,
     and the prior of each: the query's pose in the candidate's frame, ``(0, 0, yaw)``.
 
     ``descs`` (K, R, S) are the descriptors of keyframes ``0..K-1``; each query sees only the
     keyframes older than ``scancontext.exclude_recent``. The descriptors are padded to a power
-    of two (at least 256) so that a growing map compiles the retrieval a few times only.
+    of two (at least 256) so that a growing map compiles the retrieval a few times only. A pair
+    whose candidate lies within ``submap_half`` of a candidate the same query has in ``tried``
+    (the windowed search's pairs) is left out: that submap is matched already.
     """
     K = descs.shape[0]
     T = max(256, 1 << (K - 1).bit_length())
@@ -295,6 +317,8 @@ def descriptor_candidates(
     for q in queries:
         q = int(q)
         if q % config.every or match[q] < 0 or not dist[q] < config.threshold:
+            continue
+        if any(q == q2 and abs(int(match[q]) - c2) <= submap_half for q2, c2 in tried):
             continue
         pairs.append((q, int(match[q])))
         priors.append((0.0, 0.0, float(yaw[q])))

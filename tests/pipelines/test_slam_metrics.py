@@ -70,3 +70,24 @@ def test_wheel_odometry_baseline(data_file):
     assert r.used == len(rel) == 1685
     # the benchmark's raw odometry is metres off on relations that cross loops
     assert 3.0 < r.translation_mean < 15.0 and r.rotation_mean > 10.0
+
+
+def test_loop_precision_on_a_constructed_case():
+    """Three accepted loops over reference poses: one right (scans near, relative pose exact), one
+    near but with a wrong relative pose (0.5 m off), one between scans 10 m apart matched as if
+    they were 0.1 m apart (a false loop)."""
+    from jaxslam.geometry import between_poses
+    from jaxslam.pipelines.slam_metrics import loop_precision
+
+    ref = np.array([[0, 0, 0], [1, 0, 0.1], [2, 0, 0.2], [10, 0, 0], [0.5, 0.5, 1.0]], float)
+    keyframes = np.array([0, 2, 3, 4])  # keyframe k is scan keyframes[k]
+    edges = np.array([[0, 3], [1, 3], [0, 2]])  # (candidate, query) keyframes
+    exact = between_poses(ref[0], ref[4])
+    near_wrong = between_poses(ref[2], ref[4]) + np.array([0.5, 0.0, 0.0])
+    far = np.array([0.1, 0.0, 0.0])  # a look-alike place: matched as if nearly on top
+    m = loop_precision(keyframes, edges, np.stack([exact, near_wrong, far]), ref)
+    assert m["loops_precision"] == pytest.approx(2 / 3)  # scans 0-4 and 2-4 within 3 m, 0-3 not
+    assert m["loops_pose_precision"] == pytest.approx(1 / 3)  # only the exact one
+    assert loop_precision(keyframes, np.zeros((0, 2), int), np.zeros((0, 3)), ref) == {
+        "loops_precision": None, "loops_pose_precision": None,
+    }  # fmt: skip
