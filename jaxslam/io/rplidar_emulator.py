@@ -264,11 +264,23 @@ class RPLidarEmulator:
             self._truth_file = None
 
     def disconnect(self) -> None:
-        """Simulate unplugging the device: close the pty now."""
+        """Simulate unplugging the device: hang the pty up now."""
         self._stop.set()
         if self._thread is not None and threading.current_thread() is not self._thread:
             self._thread.join(2.0)
-        self._close_fds()
+        self._hang_up()
+
+    def _hang_up(self) -> None:
+        """Close the master side only. The emulator keeps its slave descriptor until
+        :meth:`stop`, so the pty's number stays taken: a driver that reconnects to the old path
+        finds no device, never another process's pty that got the same number (pty numbers are
+        reused as soon as both sides are closed)."""
+        fd, self._master = self._master, None
+        if fd is not None:
+            try:
+                os.close(fd)
+            except OSError:
+                pass
 
     def _close_fds(self) -> None:
         for name in ("_master", "_slave"):
@@ -339,7 +351,7 @@ class RPLidarEmulator:
                     self.faults.disconnect_after is not None
                     and self._scan_bytes >= self.faults.disconnect_after
                 ):
-                    self._close_fds()
+                    self._hang_up()
                     return
         except BaseException as e:  # noqa: BLE001 - stored for the test to see
             self.error = e

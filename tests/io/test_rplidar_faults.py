@@ -266,3 +266,27 @@ def test_express_corruption_checksum_catches_all(extrapolate):
         f"{faulty.sum()}, dropped {st['dropped_packets']}, undetected {undetected}, decoded "
         f"{decoded.sum()} ({extrap.sum()} extrapolated), orphans {st['orphan_capsules']}"
     )
+
+
+def test_an_unplugged_port_is_never_another_processs_pty():
+    """After ``disconnect`` the old path finds no device, and a pty opened meanwhile (by another
+    test, on another worker) never gets the unplugged one's number while the emulator lives: a
+    driver reconnecting to the old path must not read someone else's stream."""
+    import os
+
+    import serial
+
+    emu = RPLidarEmulator(seed=1, realtime=False)
+    port = emu.start()
+    try:
+        emu.disconnect()
+        with pytest.raises(serial.SerialException):
+            serial.Serial(port, 115200, timeout=0.1)
+        master, slave = os.openpty()
+        try:
+            assert os.ttyname(slave) != port
+        finally:
+            os.close(master)
+            os.close(slave)
+    finally:
+        emu.stop()
