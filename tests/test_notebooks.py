@@ -52,8 +52,10 @@ def _execute(path: Path, tmp_path: Path, data_file, monkeypatch) -> None:
 # Notebooks executed only with `-m slow` (each over a minute of compilation on the 2-core CI
 # machine): what they run is checked by faster tests, and their code by the static check below.
 # robot: run_robot_demo with the same seed and checks as tests/pipelines/test_robot.py's demo;
-# tracking: GM-PHD / ET-GM-PHD runs and the variable-pD laser scenario, as tests/tracking.
-SLOW_NOTEBOOKS = {"robot", "tracking"}
+# tracking: GM-PHD / ET-GM-PHD runs and the variable-pD laser scenario, as tests/tracking;
+# ekf_slam: run, Monte Carlo NEES and tune_noise, as tests/pipelines/test_ekf_monte_carlo.py;
+# pose_graph: Intel and other g2o files against GTSAM, as tests/posegraph/test_solver.py.
+SLOW_NOTEBOOKS = {"robot", "tracking", "ekf_slam", "pose_graph"}
 
 
 def _notebook_class(path: Path) -> type:
