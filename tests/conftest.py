@@ -84,18 +84,14 @@ def ctrl_c_at_update(monkeypatch):
 # and running alone (xdist's default order, most tests first, puts one-test scopes such as the
 # notebooks at the end; `pytest_configure` below turns it off). Order only: it changes no result.
 _LONG_SCOPES = (
-    "tests/test_notebooks.py::TestNotebook_ekf_slam",
     "tests/registration/test_neighbors.py",
     "tests/posegraph/test_solver.py",
-    "tests/test_notebooks.py::TestNotebook_tracking",
     "tests/registration/test_real_data.py",
     "tests/registration/test_icp_synthetic.py",
     "tests/pipelines/test_ekf_monte_carlo.py",
     "tests/tracking/test_etphd.py",
     "tests/tracking/test_gmphd.py",
     "tests/pipelines/test_robot.py",
-    "tests/test_notebooks.py::TestNotebook_robot",
-    "tests/test_notebooks.py::TestNotebook_pose_graph",
     "tests/test_notebooks.py::TestNotebook_loop_closure",
     "tests/registration/test_pcrnet.py",
     "tests/posegraph/test_implicit_batch.py",

@@ -239,6 +239,20 @@ _COMMON_KEYS = {"command": str, "version": str, "inputs": dict, "outputs": list,
                 "peak_rss_mb": (int, float)}  # fmt: skip
 
 
+def closing_problems(stdout: str, out: str | Path, command: str) -> list[str]:
+    """What a command's printed closing line breaks of the contract (empty when it keeps it):
+    exactly one line ``jaxslam COMMAND: wrote N file(s) to OUT (...)`` naming every output that
+    ``OUT/summary.json`` lists."""
+    listed = [o["path"] for o in json.loads((Path(out) / "summary.json").read_text())["outputs"]]
+    closing = [ln for ln in stdout.splitlines() if ln.startswith(f"jaxslam {command}: ")]
+    if len(closing) != 1:
+        return [f"{len(closing)} closing lines, not 1: {closing!r}"]
+    n = len(listed)
+    head = f"jaxslam {command}: wrote {n} file{'s' * (n != 1)} to {out} ("
+    bad = [] if closing[0].startswith(head) else [f"closing line does not start {head!r}"]
+    return bad + [f"closing line does not name {p}" for p in listed if p not in closing[0]]
+
+
 def contract_problems(out: str | Path, command: str, others: Iterable[str] = ()) -> list[str]:
     """What a command's output folder breaks of the contract (empty when it keeps it).
 

@@ -262,20 +262,21 @@ class IncrementalSlam:
         mode = self.config.loops
         kf_fe = self.keyframe_frontend_poses()
         queries = np.arange(self.last_opt, len(self.estimates))
-        pairs = loop_candidates(self.estimates, queries, self.config.loop)
-        pairs = pairs if mode in ("search", "both") else []
+        pairs = []
+        if mode in ("search", "both"):
+            pairs = loop_candidates(self.estimates, queries, self.config.loop)
+        kp = km = None
+        if pairs or mode != "search":  # matching or descriptors need the keyframes' scans
+            kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
         d_pairs, d_priors = [], np.zeros((0, 3))
         if mode in ("scancontext", "both"):
-            self.key_desc = keyframe_descriptors(
-                self.key_desc, self.key_points, self.key_mask, self.config.descriptor
-            )
+            self.key_desc = keyframe_descriptors(self.key_desc, kp, km, self.config.descriptor)
             d_pairs, d_priors = descriptor_candidates(
                 self.key_desc, queries, self.config.descriptor, tried=pairs,
                 submap_half=self.config.loop.submap_half,
             )  # fmt: skip
         found, n = [], 0
         if pairs or d_pairs:
-            kp, km = np.concatenate(self.key_points), np.concatenate(self.key_mask)
             found, n = match_candidates(
                 pairs, self.estimates, kp, km, self.params, self.config.loop
             )
@@ -306,11 +307,7 @@ class IncrementalSlam:
         fe = np.concatenate(self.fe_poses)
         key = self.keyframe_index()
         kf_fe = fe[key]
-        estimates = (
-            solve_keyframe_graph(self.estimates, kf_fe, self.loops, self.config)
-            if self.loops
-            else self.estimates
-        )
+        estimates = solve_keyframe_graph(self.estimates, kf_fe, self.loops, self.config)
         S = fe.shape[0]
         owner = np.searchsorted(key, np.arange(S), side="right") - 1
         poses = compose_poses(estimates[owner], between_poses(kf_fe[owner], fe))

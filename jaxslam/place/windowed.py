@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxslam.geometry import between_poses
 from jaxslam.place import scancontext as sc
 from jaxslam.registration.correlative import (
     CorrelativeConfig,
@@ -170,7 +171,7 @@ def match_pairs(
     zero = jnp.zeros((), params.sigma.dtype)
     params = params._replace(prior_translation=zero, prior_rotation=zero)
     if priors is None:
-        priors = _rel(estimates[pairs[:, 1]].T, estimates[pairs[:, 0]].T).T
+        priors = between_poses(estimates[pairs[:, 1]], estimates[pairs[:, 0]])
     priors = np.asarray(priors, float).reshape(P, 3)
     K, N = key_points.shape[:2]
     h = config.submap_half
@@ -205,7 +206,7 @@ def match_pairs(
             kernel,
         )
         pose = np.asarray(res[0], float)[:n]
-        out[0].append(_rel(estimates[c[:n]].T, pose.T).T)
+        out[0].append(between_poses(estimates[c[:n]], pose))
         for k in range(1, 5):
             out[k].append(np.asarray(res[k], float)[:n])
     return PairMatches(*(np.concatenate(v) for v in out))
@@ -241,14 +242,6 @@ def _compose(a, b):
     return np.array([a[0] + c * b[0] - s * b[1], a[1] + s * b[0] + c * b[1], a[2] + b[2]])
 
 
-def _rel(a, b):
-    c, s = np.cos(a[2]), np.sin(a[2])
-    dx, dy = b[0] - a[0], b[1] - a[1]
-    return np.array(
-        [c * dx + s * dy, -s * dx + c * dy, np.arctan2(np.sin(b[2] - a[2]), np.cos(b[2] - a[2]))]
-    )
-
-
 @dataclass(frozen=True)
 class DescriptorLoopConfig:
     """Loop candidates from Scan Context descriptors of the keyframes (place recognition: found
@@ -275,11 +268,10 @@ class DescriptorLoopConfig:
     min_fitness_back: float = 0.25
 
 
-def keyframe_descriptors(have: np.ndarray, key_points, key_mask, config: DescriptorLoopConfig):
+def keyframe_descriptors(have: np.ndarray, kp, km, config: DescriptorLoopConfig):
     """Scan Context of every keyframe: ``have`` (k, R, S) for the first k (may be empty), the rest
-    computed from the lists of keyframe blocks ``key_points`` / ``key_mask`` ((n, N, 2) / (n, N)
-    arrays) in padded blocks of 256 (one compilation for a whole run)."""
-    kp, km = np.concatenate(key_points), np.concatenate(key_mask)
+    computed from the keyframes' points ``kp`` (K, N, 2) and mask ``km`` (K, N) in padded blocks
+    of 256 (one compilation for a whole run)."""
     k, K = (have.shape[0] if have.ndim == 3 else 0), kp.shape[0]
     blocks = [have] if k else []
     B = 256

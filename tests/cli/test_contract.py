@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from jaxslam import __version__
-from jaxslam.cli._common import contract_problems
+from jaxslam.cli._common import closing_problems, contract_problems
 from jaxslam.cli.main import build_parser, iter_commands, main
 
 # name -> (argv before --out, a failing argv before --out, the named error it must print).
@@ -225,14 +225,7 @@ def test_contract(name, inputs, tmp_path, capsys, monkeypatch, request):
     listed = [o["path"] for o in s["outputs"]]
     # and the independent view: exactly the listed files (and the two that were there) are present
     assert sorted(p.name for p in out.iterdir()) == sorted({*listed, "summary.json", "other.txt"})
-    closing = [
-        ln for ln in capsys.readouterr().out.splitlines() if ln.startswith(f"jaxslam {name}: ")
-    ]
-    n = len(listed)
-    assert len(closing) == 1 and closing[0].startswith(
-        f"jaxslam {name}: wrote {n} file{'s' * (n != 1)} to {out} ("
-    )
-    assert all(p in closing[0] for p in listed)
+    assert closing_problems(capsys.readouterr().out, out, name) == []
 
     # the same command may write into its own folder again (checked on the cheapest command)
     if name == "sim world":

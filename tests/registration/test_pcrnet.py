@@ -206,15 +206,10 @@ def test_eval_cli_quick(trained, tmp_path, capsys):
     )
     assert rc == 0
     # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "pcrnet eval")
-    from jaxslam.cli._common import contract_problems
+    from jaxslam.cli._common import closing_problems, contract_problems
 
     assert contract_problems(out, "pcrnet eval") == []
-    listed = [o["path"] for o in json.loads((out / "summary.json").read_text())["outputs"]]
-    closing = [
-        ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam pcrnet eval: ")
-    ]
-    assert len(closing) == 1 and f"to {out} (" in closing[0]
-    assert all(p in closing[0] for p in listed)
+    assert closing_problems(capsys.readouterr().out, out, "pcrnet eval") == []
     s = json.loads((out / "summary.json").read_text())
     for key in (
         "pcrnet_rot_err_deg",

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxslam.cli._common import contract_problems
+from jaxslam.cli._common import closing_problems, contract_problems
 from jaxslam.cli.main import main
 from jaxslam.geometry import between_xytheta
 from jaxslam.io.carmen import read_carmen, scans_to_points
@@ -93,10 +93,7 @@ def test_small_gicp_pair_cli_defaults(data_file, tmp_path, capsys):
     s, T = _cli_icp(src_f, tgt_f, tmp_path)
     # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "icp")
     assert contract_problems(tmp_path, "icp") == []
-    listed = [o["path"] for o in json.loads((tmp_path / "summary.json").read_text())["outputs"]]
-    closing = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam icp: ")]
-    assert len(closing) == 1 and f"to {tmp_path} (" in closing[0]
-    assert all(p in closing[0] for p in listed)
+    assert closing_problems(capsys.readouterr().out, tmp_path, "icp") == []
     et, er = _err(T, Tref)
     Tsg = _small_gicp(read_ply(src_f).points, read_ply(tgt_f).points, "PLANE_ICP")
     sg_t, sg_r = _err(Tsg, Tref)

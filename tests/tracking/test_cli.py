@@ -30,15 +30,10 @@ def test_track_vo_ma_runs_and_scores(tmp_path, capsys):
     out = tmp_path / "vo"
     assert main(["track", "--scenario", "vo-ma", "--runs", "2", "--out", str(out)]) == 0
     # the CLI contract (tests/cli/test_contract.py lists this test as the one that covers "track")
-    from jaxslam.cli._common import contract_problems
+    from jaxslam.cli._common import closing_problems, contract_problems
 
     assert contract_problems(out, "track") == []
-    listed = [o["path"] for o in json.loads((out / "summary.json").read_text())["outputs"]]
-    closing = [
-        ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("jaxslam track: ")
-    ]
-    assert len(closing) == 1 and f"to {out} (" in closing[0]
-    assert all(p in closing[0] for p in listed)
+    assert closing_problems(capsys.readouterr().out, out, "track") == []
     s = json.loads((out / "summary.json").read_text())
     assert s["runs"] == 2 and s["filter"] == "GM-PHD" and s["ospa_cutoff_m"] == 100.0
     for png in s["pngs"]:
