@@ -2,8 +2,15 @@
 Cartographer's published figures (Hess et al., ICRA 2016, Tables II and V; other hardware: a Xeon
 E5-1650 at 3.2 GHz).
 
-    python benchmarks/slam.py            # Intel and FR079, whole logs, jax and gtsam back ends
+    python benchmarks/slam.py            # Intel and FR079, whole logs, jax and gtsam back ends,
+                                         # then the six corrected logs (ATE with and without loops)
     python benchmarks/slam.py --quick    # first 2,000 raw Intel scans (jax back end)
+    python benchmarks/slam.py --corrected-only   # the corrected-log table alone
+
+The corrected logs' odometry fields are their reference poses, so they are run with the protocol
+of ``jaxslam.sim.odometry``: the reference's increments plus random-walk noise
+(``OdometryNoise(0.05, 0.05, 0.02)``, seed 0), the matcher's motion prior at ``prior_weights=(3, 3)``
+(scans ~1 m apart), ATE after an SE(2) alignment; the noisy odometry's own ATE is the baseline.
 
 The last line is one JSON record: ``ratio`` = our Intel real-time factor / 15 (Cartographer's), with
 the Intel relations error in extra keys. Cartographer's figures are published ones, not measured in
@@ -57,12 +64,73 @@ def _run(name, max_scans, backend, odometry):
     return s
 
 
+CORRECTED = ("aces", "intel", "csail", "infinite-corridor", "freiburg-campus", "freiburg-079")
+
+
+def _run_corrected(name, loops, backend="jax"):
+    import dataclasses
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxslam.data import data_path
+    from jaxslam.io.carmen import read_carmen
+    from jaxslam.pipelines.slam import SlamConfig, run_slam
+    from jaxslam.pipelines.slam_metrics import ate_se2
+    from jaxslam.sim.odometry import OdometryNoise, noisy_odometry
+
+    log = read_carmen(data_path("lidar", "carmen2d", f"{name}-corrected.log.gz"))
+    odo = noisy_odometry(log.poses, OdometryNoise(0.05, 0.05, 0.02), seed=0)
+    cfg = SlamConfig(loops=loops, backend=backend, prior_weights=(3.0, 3.0))
+    t0 = time.perf_counter()
+    res = run_slam(dataclasses.replace(log, odom=odo), cfg, reference=log.poses, build_map=False)
+    s = res.summary()
+    s["wall_s"] = time.perf_counter() - t0
+    s.update(log=name, loops=loops, backend=backend)
+    s["odometry_ate_m"] = ate_se2(odo[:, :2], log.poses[:, :2])
+    return s
+
+
+def _corrected_table(backends=("jax",)) -> list:
+    rows = []
+    for name in CORRECTED:
+        for backend in backends:
+            for loops in ("none", "search", "both"):
+                rows.append(_run_corrected(name, loops, backend))
+                r = rows[-1]
+                print(
+                    f"  {name} {backend} loops={loops}: ATE {r['ate_m']:.3f} m "
+                    f"({r['loops_accepted']} loops)",
+                    flush=True,
+                )
+    hdr = ("log", "backend", "scans", "odometry ATE m", "loops", "ATE m", "loops accepted",
+           "loop precision", "wall s", "scans/s")  # fmt: skip
+    print("| " + " | ".join(hdr) + " |")
+    print("|" + "---|" * len(hdr))
+    for r in rows:
+        prec = r.get("loops_precision")
+        print(
+            f"| {r['log']} | {r['backend']} | {r['scans']} | {r['odometry_ate_m']:.3f} "
+            f"| {r['loops']} | {r['ate_m']:.3f} | {r['loops_accepted']} "
+            f"| {'-' if prec is None else f'{prec:.2f}'} | {r['wall_s']:.1f} "
+            f"| {r['scans_per_s']:.1f} |"
+        )
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="2,000-scan Intel prefix only")
     ap.add_argument("--max-scans", type=int, default=None)
+    ap.add_argument(
+        "--corrected-only", action="store_true", help="only the corrected-log ATE table"
+    )
     args = ap.parse_args(argv)
     import jaxslam
+
+    if args.corrected_only:
+        _corrected_table()
+        return 0
 
     runs = []
     if args.quick:
@@ -100,6 +168,8 @@ def main(argv=None) -> int:
             f"| {r['realtime_factor_excluding_compile'] or float('nan'):.2f} | {r['compile_s']:.1f} "
             f"| {r['scans_per_s']:.1f} | {p['trans_m']} | {p['rot_deg']} | {p['realtime']:.1f} |"
         )
+    if not args.quick:
+        _corrected_table(("jax", "gtsam"))
     intel = next(r for r in runs if r["log"] == "intel")
     print(
         json.dumps(

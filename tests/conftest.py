@@ -26,7 +26,7 @@ _cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(
     Path(__file__).resolve().parent.parent / ".jax_cache"
 )
 jax.config.update("jax_compilation_cache_dir", _cache)
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.3)
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 

@@ -54,8 +54,23 @@ def _execute(path: Path, tmp_path: Path, data_file, monkeypatch) -> None:
 # robot: run_robot_demo with the same seed and checks as tests/pipelines/test_robot.py's demo;
 # tracking: GM-PHD / ET-GM-PHD runs and the variable-pD laser scenario, as tests/tracking;
 # ekf_slam: run, Monte Carlo NEES and tune_noise, as tests/pipelines/test_ekf_monte_carlo.py;
-# pose_graph: Intel and other g2o files against GTSAM, as tests/posegraph/test_solver.py.
-SLOW_NOTEBOOKS = {"robot", "tracking", "ekf_slam", "pose_graph"}
+# pose_graph: Intel and other g2o files against GTSAM, as tests/posegraph/test_solver.py;
+# loop_closure: Scan Context retrieval and PR curves on Intel, the AdaBoost classifiers (3D
+# features, ACES -> Intel) and detection at 0 % false alarm, as tests/place (the figures as
+# tests/plot/test_figures.py);
+# slam_2d: the raw Intel prefix on the relations with and without loops, the map round trip and
+# ACES with simulated odometry, as tests/pipelines/test_slam.py and tests/io/test_mapserver.py;
+# pcrnet: the procedural pairs, Chamfer / Sinkhorn losses and a short training run, as
+# tests/registration/test_pcrnet.py. The icp notebook still executes in the default run.
+SLOW_NOTEBOOKS = {
+    "robot",
+    "tracking",
+    "ekf_slam",
+    "pose_graph",
+    "loop_closure",
+    "slam_2d",
+    "pcrnet",
+}
 
 
 def _notebook_class(path: Path) -> type:

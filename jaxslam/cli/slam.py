@@ -50,6 +50,28 @@ def register(subparsers) -> None:
     p.add_argument(
         "--max-scans", type=int, default=None, help="use only the first N scans (default: all)"
     )
+    p.add_argument(
+        "--odometry-noise",
+        type=float,
+        nargs=3,
+        default=None,
+        metavar=("SLIP", "TURN", "DRIFT"),
+        help="replace the log's odometry by its laser poses' increments with random-walk noise "
+        "(m/sqrt(m), rad/sqrt(rad), rad/sqrt(m); jaxslam.sim.odometry): the corrected logs' "
+        "odometry is their reference, so this is how a corrected log gets a wheel prior that is "
+        "not the answer; implies --reference. Example: 0.05 0.05 0.02",
+    )
+    p.add_argument("--seed", type=int, default=None, help="seed of --odometry-noise (default 0)")
+    p.add_argument(
+        "--prior-weights",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("TRANS", "ROT"),
+        help="weights (1/m, 1/rad) of the motion prior in the front end's scan matching "
+        "(default 0.5 0.5, for dense raw logs; 3 3 on the subsampled corrected logs, whose scans "
+        "are ~1 m apart)",
+    )
     live = p.add_argument_group("live (instead of LOG)")
     live.add_argument("--port", default=None, help="RPLIDAR serial port (or the emulator's pty)")
     live.add_argument(
@@ -174,7 +196,7 @@ def write_slam_outputs(out, res, cfg) -> list:
     return written
 
 
-_LOG_ONLY = ("relations", "reference", "max_scans")
+_LOG_ONLY = ("relations", "reference", "max_scans", "odometry_noise", "seed", "prior_weights")
 _LIVE_ONLY = ("scans", "express", "initial_pose", "baudrate", "timeout", "motor", "beams", "truth")
 
 
@@ -192,6 +214,16 @@ def _check(args) -> None:
             raise ConfigError(f"{', '.join(given)} need --port (live); a log run takes LOG options")
         if args.max_scans is not None and args.max_scans < 2:
             raise ConfigError("--max-scans must be >= 2")
+        if args.seed is not None and args.odometry_noise is None:
+            raise ConfigError("--seed is the seed of --odometry-noise; give that too")
+        if args.odometry_noise is not None:
+            if args.odometry == "none":
+                raise ConfigError(
+                    "--odometry-noise makes a wheel odometry; --odometry none ignores it"
+                )
+            from jaxslam.sim.odometry import OdometryNoise
+
+            OdometryNoise(*args.odometry_noise)  # a named error for a negative or non-finite sigma
         require_file(args.log, "log")
         require_file(args.relations, "relations file")
         return
@@ -225,13 +257,23 @@ def run(args: argparse.Namespace) -> int:
     from jaxslam.pipelines.slam import SlamConfig, SlamPipeline
 
     log = read_carmen(args.log, max_scans=args.max_scans)
+    if args.odometry_noise is not None:
+        import dataclasses
+
+        from jaxslam.sim.odometry import OdometryNoise, noisy_odometry
+
+        noise = OdometryNoise(*args.odometry_noise)
+        log = dataclasses.replace(log, odom=noisy_odometry(log.poses, noise, args.seed or 0))
     relations = None
     if args.relations:
         from jaxslam.io.relations import read_relations
 
         r = read_relations(args.relations)
         relations = (r.t1, r.t2, r.delta)
-    cfg = SlamConfig(odometry=args.odometry or "wheel", loops=args.loops, backend=args.backend)
+    weights = {} if args.prior_weights is None else {"prior_weights": tuple(args.prior_weights)}
+    cfg = SlamConfig(
+        odometry=args.odometry or "wheel", loops=args.loops, backend=args.backend, **weights
+    )
     bar = progress(total=len(log), desc="slam")
     bar.update(1)
     with StopOnInterrupt() as stop:
@@ -239,7 +281,7 @@ def run(args: argparse.Namespace) -> int:
             log,
             cfg,
             relations=relations,
-            reference=log.poses if args.reference else None,
+            reference=log.poses if args.reference or args.odometry_noise else None,
             progress=bar.update,
             should_stop=stop,
         ).run()

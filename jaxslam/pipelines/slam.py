@@ -67,6 +67,12 @@ class SlamConfig:
         max_range, min_range: beams used by the front end (m).
         chunk: scans per compiled ``lax.scan`` call.
         optimize_every: keyframes between incremental loop searches + solves.
+        prior_weights: (translation 1/m, rotation 1/rad) weights of the motion prior in the
+            front end's matching (``CorrelativeParams.prior_translation`` / ``prior_rotation``;
+            the loop search keeps the matcher's defaults). The default suits the dense raw logs;
+            on widely spaced scans (the subsampled corrected logs, ~1 m apart) a corridor's
+            along-axis shift costs the score little, and a stronger prior (3, 3) keeps the match
+            on a wheel prior (ACES, noisy odometry: ATE 1.74 m -> 0.77 m without loops).
         odometry_sigma: (x, y, theta) sigma of a front-end edge (m, m, rad).
         loop_sigma: (x, y, theta) sigma of a loop edge.
         loop, descriptor: settings of the windowed search and of the Scan Context candidates.
@@ -88,6 +94,7 @@ class SlamConfig:
     )
     loop: LoopConfig = field(default_factory=LoopConfig)
     descriptor: DescriptorLoopConfig = field(default_factory=DescriptorLoopConfig)
+    prior_weights: tuple[float, float] = (0.5, 0.5)
     odometry_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)
     loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)
     kernel: str = "dcs"
@@ -104,6 +111,12 @@ class SlamConfig:
             raise ConfigError(f"backend must be 'jax' or 'gtsam', got {self.backend!r}")
         if self.chunk < 1 or self.optimize_every < 1:
             raise ConfigError("chunk and optimize_every must be >= 1")
+        if len(self.prior_weights) != 2 or not all(
+            np.isfinite(w) and w >= 0 for w in self.prior_weights
+        ):
+            raise ConfigError(
+                f"prior_weights must be two finite weights >= 0, got {self.prior_weights}"
+            )
 
 
 @dataclass
@@ -205,9 +218,11 @@ class IncrementalSlam:
 
     def __init__(self, config: SlamConfig, fcfg: frontend.FrontEndConfig, params, first):
         self.config, self.fcfg, self.params = config, fcfg, params
+        wt, wr = (jnp.asarray(w, params.prior_translation.dtype) for w in config.prior_weights)
+        self.fe_params = params._replace(prior_translation=wt, prior_rotation=wr)
         pts, mask, ranges, odo = (np.asarray(v) for v in first)
         x0 = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
-        self.state = frontend.init_jit(fcfg, params, x0)
+        self.state = frontend.init_jit(fcfg, self.fe_params, x0)
         self.fe_poses, self.is_key = [np.zeros((1, 3))], [np.ones(1, bool)]
         self.key_points, self.key_mask, self.key_ranges = [pts[None]], [mask[None]], [ranges[None]]
         self.key_desc = np.zeros((0, 0, 0))  # Scan Context of the keyframes searched so far
@@ -222,7 +237,7 @@ class IncrementalSlam:
         are real; ``rows`` = host ``(points, mask, ranges)`` of those ``k`` scans. Returns their
         front-end poses (k, 3)."""
         cfg = self.config
-        self.state, info = frontend.run_chunk(self.state, x, self.params, self.fcfg)
+        self.state, info = frontend.run_chunk(self.state, x, self.fe_params, self.fcfg)
         p, kf = np.asarray(info.pose)[:k], np.asarray(info.keyframe)[:k]
         self.fe_poses.append(p)
         self.is_key.append(kf)

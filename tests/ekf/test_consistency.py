@@ -76,7 +76,7 @@ def test_fej_composes_with_grad_and_rejects_unknown_names(sim):
         return jnp.sum(_run(sim, FEJ_ALL, params=p)[1].nll)
 
     log_s = jnp.log(jnp.asarray(SC.s))
-    g = jax.grad(nll)(log_s)
+    g = jax.jacfwd(nll)(log_s)  # forward mode: compiles faster than reverse through the scan
     # the directional derivative along (1, -2) by central differences (the forward run compiled
     # once above)
     d, eps = jnp.asarray([1.0, -2.0]), 1e-5

@@ -176,7 +176,7 @@ def test_nll_gradient_matches_finite_differences(tune_sims):
 
     # jitted: eager, the likelihood and its gradient compile a few dozen small programs each
     f = jax.jit(lambda t: innovation_nll(t[:2], t[2:], sims, sc30, cfg))
-    g = np.asarray(jax.jit(jax.grad(f))(th))
+    g = np.asarray(jax.jit(jax.jacfwd(f))(th))  # forward mode (4 tangents) compiles faster
     eps = 1e-5
     fd = np.array(
         [(float(f(th.at[i].add(eps))) - float(f(th.at[i].add(-eps)))) / (2 * eps) for i in range(4)]

@@ -86,3 +86,69 @@ def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctr
     for f in ("trajectory.tum", "graph.g2o", "map.pgm", "map.png"):
         assert (tmp_path / f).stat().st_size > 0
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary left
+
+
+def test_slam_cli_on_a_corrected_log_with_noisy_odometry(data_file, tmp_path):
+    """``--odometry-noise``: a corrected log's odometry (its reference) is replaced by the noisy
+    increments of ``jaxslam.sim.odometry``; the ATE against the reference is reported and the
+    scan matching brings it well below that odometry's own."""
+    from jaxslam.cli.main import main
+    from jaxslam.io.carmen import read_carmen
+    from jaxslam.pipelines.slam_metrics import ate_se2
+    from jaxslam.sim.odometry import OdometryNoise, noisy_odometry
+
+    f = data_file("lidar", "carmen2d", "aces-corrected.log.gz")
+    n, noise = 150, ["0.05", "0.05", "0.02"]
+    argv = ["slam", str(f), "--max-scans", str(n), "--loops", "none", "--odometry-noise", *noise]
+    argv += ["--prior-weights", "3", "3"]  # scans ~1 m apart: a stronger motion prior
+    assert main([*argv, "--seed", "4", "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    log = read_carmen(f, max_scans=n)
+    odo = noisy_odometry(log.poses, OdometryNoise(*map(float, noise)), seed=4)
+    odo_ate = ate_se2(odo[:, :2], log.poses[:, :2])
+    assert odo_ate > 0.5  # the prior is far from the answer...
+    assert s["scans"] == n and s["ate_m"] < odo_ate / 3  # ...and the matcher corrects it
+
+
+NOISE = (0.05, 0.05, 0.02)  # the corrected logs' protocol (benchmarks/slam.py): seed 0
+
+
+def _corrected_runs(data_file, name):
+    """The corrected log ``name`` with simulated wheel odometry: (noisy odometry's ATE, the
+    summary without loops, the summary with the windowed loop search)."""
+    import dataclasses
+
+    from jaxslam.io.carmen import read_carmen
+    from jaxslam.pipelines.slam_metrics import ate_se2
+    from jaxslam.sim.odometry import OdometryNoise, noisy_odometry
+
+    log = read_carmen(data_file("lidar", "carmen2d", f"{name}-corrected.log.gz"))
+    odo = noisy_odometry(log.poses, OdometryNoise(*NOISE), seed=0)
+    noisy = dataclasses.replace(log, odom=odo)
+    out = [ate_se2(odo[:, :2], log.poses[:, :2])]
+    for loops in ("none", "search"):
+        cfg = SlamConfig(loops=loops, prior_weights=(3.0, 3.0))
+        out.append(run_slam(noisy, cfg, reference=log.poses, build_map=False).summary())
+    return out
+
+
+def test_loop_closure_lowers_the_ate_on_a_corrected_log(data_file):
+    """ACES (440 scans ~1 m apart, one large loop and corridors): the front end brings the noisy
+    odometry's ATE down several-fold, and the verified loops lower it again by a third or more,
+    almost all of them right (both scans within 3 m in the reference)."""
+    odo_ate, none, search = _corrected_runs(data_file, "aces")
+    assert none["loops_accepted"] == 0 and search["loops_accepted"] >= 20
+    assert none["ate_m"] < odo_ate / 5
+    assert search["ate_m"] < 0.65 * none["ate_m"]
+    assert search["loops_precision"] >= 0.9
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["intel", "csail", "freiburg-079"])
+def test_loop_closure_lowers_the_ate_on_more_corrected_logs(data_file, name):
+    """The same protocol on three more corrected logs (with ACES, the issue's four): loops lower
+    the ATE on each."""
+    odo_ate, none, search = _corrected_runs(data_file, name)
+    assert none["ate_m"] < odo_ate / 3
+    assert search["ate_m"] < 0.9 * none["ate_m"]
+    assert search["loops_precision"] >= 0.9

@@ -179,3 +179,13 @@ def test_cli_refuses_bad_combinations(capsys):
         from jaxslam.pipelines.slam_live import LiveSlam, live_config
 
         LiveSlam([], live_config(odometry="wheel"))
+
+
+def test_cli_refuses_bad_odometry_noise(capsys):
+    assert main(["slam", "log.clf", "--seed", "3", "--out", "x"]) == 2
+    assert "--seed is the seed of --odometry-noise" in capsys.readouterr().err
+    assert (
+        main(["slam", "--port", "/dev/null", "--odometry-noise", "0.1", "0", "0", "--out", "x"])
+        == 2
+    )
+    assert "need LOG" in capsys.readouterr().err

@@ -122,7 +122,7 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
 
     from jaxslam.io.mapserver import FREE, OCCUPIED, OccupancyMap
     from jaxslam.plot.lidar import plot_scans, plot_world
-    from jaxslam.plot.place import plot_loops, plot_pr, plot_roc, save
+    from jaxslam.plot.place import plot_descriptor, plot_loops, plot_pr, plot_roc, save
     from jaxslam.plot.sim import plot_grid_world
     from jaxslam.plot.tracking import plot_metrics, plot_tracks
 
@@ -136,6 +136,12 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
     plot_pr({"scancontext": (1 - r, r, 0.5), "adaboost": (1 - r**2, r, 0.6)}, ax=a)
     plot_roc({"scancontext": (r, np.sqrt(r), 0.1), "adaboost": (r, r**0.3, 0.2)}, ax=b)
     save(fig, tmp_path / "pr.png")
+    desc = RNG.uniform(size=(20, 60))
+    fig = plot_descriptor(desc, title="scan 5")
+    (img,) = fig.axes[0].images
+    np.testing.assert_array_equal(img.get_array(), desc)  # rings down the rows, sectors across
+    assert fig.axes[0].get_xlabel() == "sector" and fig.axes[0].get_ylabel() == "ring"
+    save(fig, tmp_path / "desc.png")
     T = 10
     Z = RNG.normal(size=(T, 5, 2))
     truth = RNG.normal(size=(T, 2, 2))
@@ -162,7 +168,7 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
     d[[0, -1], :] = OCCUPIED
     plot_grid_world(OccupancyMap(d, 0.1, (0.0, 0.0, 0.0)), tmp_path / "g.png", route=np.array([[1.0, 1.0], [3.0, 2.0]]),
                     trajectory=np.array([[0.5, 0.5], [2.0, 1.5]]), start=(0.5, 0.5, 0.0))  # fmt: skip
-    assert len(figures) == 7
+    assert len(figures) == 8
     for f in figures:
         check(f)
     loops = figures[0].axes[0]
@@ -172,5 +178,5 @@ def test_place_tracking_lidar_and_sim_figures(tmp_path, figures):
         "false loops",
     }
     # the long record title is wrapped onto lines short enough for its axes
-    title = figures[4].axes[0].get_title()
+    title = figures[5].axes[0].get_title()
     assert "\n" in title and max(len(x) for x in title.split("\n")) <= 60

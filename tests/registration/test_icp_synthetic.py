@@ -339,7 +339,7 @@ def test_robust_kernels_reject_outliers():
 
 # ------------------------------------------------------------------------------------ gradients
 def _fd_check(f, x, idx, eps=1e-6, rtol=2e-4, atol=1e-7):
-    J = np.asarray(jax.jacrev(f)(x))
+    J = np.asarray(jax.jit(jax.jacfwd(f))(x))  # forward mode: one program, no transpose to compile
     for i, j in idx:
         xp = x.at[i, j].add(eps)
         xm = x.at[i, j].add(-eps)
