@@ -91,11 +91,11 @@ def _run_corrected(name, loops, backend="jax"):
     return s
 
 
-def _corrected_table(backends=("jax",)) -> list:
+def _corrected_table(backends=("jax",), logs=CORRECTED, modes=("none", "search", "both")) -> list:
     rows = []
-    for name in CORRECTED:
+    for name in logs:
         for backend in backends:
-            for loops in ("none", "search", "both"):
+            for loops in modes:
                 rows.append(_run_corrected(name, loops, backend))
                 r = rows[-1]
                 print(
@@ -125,11 +125,13 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--corrected-only", action="store_true", help="only the corrected-log ATE table"
     )
+    ap.add_argument("--logs", default=",".join(CORRECTED), help="corrected logs (comma list)")
+    ap.add_argument("--modes", default="none,search,both", help="--loops modes (comma list)")
     args = ap.parse_args(argv)
     import jaxslam
 
     if args.corrected_only:
-        _corrected_table()
+        _corrected_table(logs=args.logs.split(","), modes=args.modes.split(","))
         return 0
 
     runs = []
