@@ -30,18 +30,14 @@ def _prepare(name, scans):
     import numpy as np
 
     from jaxslam.data import data_path
-    from jaxslam.io.carmen import read_carmen
+    from jaxslam.io.carmen import read_carmen, scans_to_points
     from jaxslam.io.relations import read_relations
     from jaxslam.pipelines.slam import SlamConfig, frontend_config
 
     log = read_carmen(data_path("lidar", "radish", f"{name}.clf.bz2"), max_scans=scans)
     rel = read_relations(data_path("lidar", "relations", f"{name}.relations"))
     cfg = SlamConfig()
-    r = log.ranges
-    mask = (r > cfg.min_range) & (r < cfg.max_range)
-    pts = np.where(
-        mask[..., None], np.stack([r * np.cos(log.angles), r * np.sin(log.angles)], -1), 0
-    )
+    pts, mask = scans_to_points(log, max_range=cfg.max_range, min_range=cfg.min_range)
     # relation stamps equal the log's FLASER stamps: their scan indices (within 1 ms)
     order = np.argsort(log.timestamps, kind="stable")
     st = log.timestamps[order]
@@ -54,7 +50,7 @@ def _prepare(name, scans):
     i1, ok1 = index(rel.t1)
     i2, ok2 = index(rel.t2)
     keep = ok1 & ok2
-    fcfg = frontend_config(cfg, r.shape[1])
+    fcfg = frontend_config(cfg, log.ranges.shape[1])
     return dict(
         points=pts, mask=mask, odom=log.odom, i1=i1[keep], i2=i2[keep], delta=rel.delta[keep],
         fcfg=fcfg, stamps=log.timestamps, log=log, rel=rel,
@@ -77,9 +73,7 @@ def _loss_fn(d):
 
     def poses(theta):
         p = base._replace(**{k: jnp.exp(theta[i]) for i, k in enumerate(NAMES)})
-        st = frontend.init(cfg, p, jax.tree.map(lambda v: v[0], X))
-        _, info = frontend.run(st, jax.tree.map(lambda v: v[1:], X), p, cfg)
-        return jnp.concatenate([jnp.zeros((1, 3)), info.pose])
+        return frontend.run_sequence(X, p, cfg).pose
 
     def loss(theta):
         est = poses(theta)

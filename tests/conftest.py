@@ -49,6 +49,28 @@ def data_file():
     return _get_data
 
 
+@pytest.fixture(scope="session")
+def on_forced_devices():
+    """``on_forced_devices(code, n=4)`` runs Python ``code`` in a subprocess whose CPU backend has
+    ``n`` forced host devices (a mesh test without a machine that has them) and returns the JSON
+    object of its last output line; a failing subprocess fails the test with its stderr."""
+    import json
+    import subprocess
+    import sys
+
+    def run(code: str, n: int = 4) -> dict:
+        env = dict(
+            os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n}", JAX_PLATFORMS="cpu"
+        )
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
+        )
+        assert out.returncode == 0, out.stderr[-3000:]
+        return json.loads(out.stdout.strip().splitlines()[-1])
+
+    return run
+
+
 @pytest.fixture
 def ctrl_c_at_update(monkeypatch):
     """Make the CLI's progress bar deliver a real SIGINT to this process at its ``n``-th update,

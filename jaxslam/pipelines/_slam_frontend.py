@@ -24,7 +24,7 @@ from jaxslam.registration.correlative import (
 
 __all__ = [
     "FrontEndConfig", "FrontEndState", "FrontEndInputs", "FrontEndInfo", "init", "step", "run", "run_chunk",
-    "init_jit",
+    "init_jit", "run_sequence",
 ]  # fmt: skip
 
 
@@ -151,6 +151,21 @@ def run(
 ):
     """``lax.scan`` of :func:`step` over stacked inputs (a chunk of scans)."""
     return jax.lax.scan(lambda s, x: step(s, x, params, config), state, inputs)
+
+
+def run_sequence(
+    inputs: FrontEndInputs, params: CorrelativeParams, config: FrontEndConfig
+) -> FrontEndInfo:
+    """A whole sequence in one call: :func:`init` on the first scan, :func:`run` on the rest.
+    The info covers every scan, the first included (pose at the origin, score 0, a keyframe)."""
+    first = jax.tree.map(lambda v: v[0], inputs)
+    state = init(config, params, first)
+    _, info = run(state, jax.tree.map(lambda v: v[1:], inputs), params, config)
+    return FrontEndInfo(
+        jnp.concatenate([jnp.zeros((1, 3), info.pose.dtype), info.pose]),
+        jnp.concatenate([jnp.zeros((1,), info.score.dtype), info.score]),
+        jnp.concatenate([jnp.ones((1,), bool), info.keyframe]),
+    )
 
 
 # one compilation per front-end configuration and chunk shape, shared by every run in the process

@@ -417,11 +417,11 @@ class SlamPipeline:
 
     # -- named steps -------------------------------------------------------------------------
     def _inputs(self):
-        r = self.log.ranges
-        mask = (r > self.config.min_range) & (r < self.config.max_range)
-        pts = np.stack([r * np.cos(self.log.angles), r * np.sin(self.log.angles)], -1)
-        pts = np.where(mask[..., None], pts, 0.0)
-        odo = self.log.odom if self.config.odometry == "wheel" else np.zeros_like(self.log.odom)
+        from jaxslam.io.carmen import scans_to_points
+
+        cfg = self.config
+        pts, mask = scans_to_points(self.log, max_range=cfg.max_range, min_range=cfg.min_range)
+        odo = self.log.odom if cfg.odometry == "wheel" else np.zeros_like(self.log.odom)
         return pts, mask, odo
 
     def run(self) -> SlamResult:

@@ -15,7 +15,6 @@ is batched is the part that is one ``lax.scan`` per run.
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,33 +24,13 @@ from jaxslam.errors import ConfigError
 from jaxslam.pipelines import _slam_frontend as frontend
 from jaxslam.registration.correlative import CorrelativeParams
 
-__all__ = ["BatchFrontEndResult", "frontend_batch"]
+__all__ = ["FrontEndInfo", "frontend_batch"]
 
-
-class BatchFrontEndResult(NamedTuple):
-    """Per run and scan (B, S, ...): front-end pose (the first scan at the origin), match score
-    (0 for the first scan) and keyframe flag (True for the first scan)."""
-
-    pose: jax.Array
-    score: jax.Array
-    keyframe: jax.Array
-
-
-def _one(inputs: frontend.FrontEndInputs, params, config) -> BatchFrontEndResult:
-    first = jax.tree.map(lambda v: v[0], inputs)
-    rest = jax.tree.map(lambda v: v[1:], inputs)
-    state = frontend.init(config, params, first)
-    _, info = frontend.run(state, rest, params, config)
-    dtype = first.points.dtype
-    return BatchFrontEndResult(
-        jnp.concatenate([jnp.zeros((1, 3), dtype), info.pose]),
-        jnp.concatenate([jnp.zeros((1,), info.score.dtype), info.score]),
-        jnp.concatenate([jnp.ones((1,), bool), info.keyframe]),
-    )
+FrontEndInfo = frontend.FrontEndInfo
 
 
 def _batched(inputs, params, config):
-    return jax.vmap(lambda x: _one(x, params, config))(inputs)
+    return jax.vmap(lambda x: frontend.run_sequence(x, params, config))(inputs)
 
 
 _batched_jit = jax.jit(_batched, static_argnames="config")
@@ -82,8 +61,11 @@ def frontend_batch(
     *,
     mesh: Mesh | None = None,
     axis: str = "runs",
-) -> BatchFrontEndResult:
+) -> FrontEndInfo:
     """Run the SLAM front end (:mod:`jaxslam.pipelines._slam_frontend`) on B runs at once.
+
+    Returns the front end's :class:`FrontEndInfo` of every run and scan, (B, S, ...): pose (the
+    first scan at the origin), match score (0 for the first scan), keyframe flag (True for it).
 
     Args:
         points: (B, S, N, 2) scan points in the laser frame (0 where masked); N must equal

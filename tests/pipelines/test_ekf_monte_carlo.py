@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import jax
@@ -72,7 +68,7 @@ def test_monte_carlo_equals_single_runs(mc_true):
     )
 
 
-def test_sharded_monte_carlo_matches_unsharded():
+def test_sharded_monte_carlo_matches_unsharded(on_forced_devices):
     code = textwrap.dedent(
         """
         import json, jax, numpy as np
@@ -97,14 +93,7 @@ def test_sharded_monte_carlo_matches_unsharded():
                           "rmse": float(np.max(np.abs(np.asarray(a.landmark_rmse) - np.asarray(b.landmark_rmse))))}))
         """
     )
-    env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res = on_forced_devices(code)
     assert res["shards"] == 4
     assert res["compiled"] == 0, "every call with the same mesh must reuse one compilation"
     assert res["nees"] < 1e-9 and res["rmse"] < 1e-12

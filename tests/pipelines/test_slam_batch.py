@@ -3,10 +3,6 @@ the pipeline's own run of each."""
 
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import textwrap
 
 import numpy as np
@@ -15,31 +11,29 @@ import pytest
 from jaxslam.errors import ConfigError
 
 
-def test_sharded_batch_equals_unsharded_and_the_pipeline(data_file):
+def test_sharded_batch_equals_unsharded_and_the_pipeline(data_file, on_forced_devices):
     """4 seeds of the simulated odometry on the first 40 ACES scans: the batch sharded over 4
     devices (one run each) equals each run's unsharded result, ``run_slam``'s front-end poses
     and keyframes without loops (the pipeline's chunked, host-driven path; one compilation
-    serves the four runs). The vmapped batch without a mesh is the same program per device."""
+    serves the four runs). Without a mesh the batch is the same vmapped function, unsharded."""
     f = data_file("lidar", "carmen2d", "aces-corrected.log.gz")
     code = textwrap.dedent(
         f"""
         import dataclasses, json, jax, numpy as np
         jax.config.update("jax_enable_x64", True)
         from jax.sharding import Mesh
-        from jaxslam.io.carmen import read_carmen
+        from jaxslam.io.carmen import read_carmen, scans_to_points
         from jaxslam.pipelines.slam import SlamConfig, frontend_config, run_slam
         from jaxslam.pipelines.slam_batch import frontend_batch
         from jaxslam.sim.odometry import noisy_odometry
         assert len(jax.devices()) == 4
         log = read_carmen({str(f)!r}, max_scans=40)
         cfg = SlamConfig(loops="none", prior_weights=(3.0, 3.0))
-        r = log.ranges
-        mask = (r > cfg.min_range) & (r < cfg.max_range)
-        pts = np.where(mask[..., None], np.stack([r * np.cos(log.angles), r * np.sin(log.angles)], -1), 0.0)
+        pts, mask = scans_to_points(log, max_range=cfg.max_range, min_range=cfg.min_range)
         odo = np.stack([noisy_odometry(log.poses, seed=s) for s in range(4)])
         B = 4
         P, M = np.repeat(pts[None], B, 0), np.repeat(mask[None], B, 0)
-        fcfg = frontend_config(cfg, r.shape[1])
+        fcfg = frontend_config(cfg, log.ranges.shape[1])
         from jaxslam.registration.correlative import CorrelativeParams
         params = CorrelativeParams.default(np.float64)._replace(
             prior_translation=np.float64(3.0), prior_rotation=np.float64(3.0))
@@ -56,14 +50,7 @@ def test_sharded_batch_equals_unsharded_and_the_pipeline(data_file):
         }}))
         """
     )
-    env = dict(
-        os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu"
-    )
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    res = json.loads(out.stdout.strip().splitlines()[-1])
+    res = on_forced_devices(code)
     assert res["shards"] == 4
     assert res["sharded_vs_pipeline"] < 1e-9 and res["keyframes_vs_pipeline"] == [0, 0, 0, 0]
     assert res["runs_differ"] > 1e-3  # the seeds' odometry differs, and so do the runs

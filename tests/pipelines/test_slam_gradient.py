@@ -18,15 +18,11 @@ NAMES = ("sigma", "gain", "prior_translation", "prior_rotation")
 
 
 def test_front_end_loss_gradient_matches_finite_differences(data_file):
-    from jaxslam.io.carmen import read_carmen
+    from jaxslam.io.carmen import read_carmen, scans_to_points
 
     jax.config.update("jax_enable_x64", True)
     log = read_carmen(data_file("lidar", "carmen2d", "aces-corrected.log.gz"), max_scans=12)
-    r = log.ranges
-    mask = (r > 0.05) & (r < 20.0)
-    pts = np.where(
-        mask[..., None], np.stack([r * np.cos(log.angles), r * np.sin(log.angles)], -1), 0
-    )
+    pts, mask = scans_to_points(log, max_range=20.0, min_range=0.05)
     odo = noisy_odometry(log.poses, seed=1)
     ref = jnp.asarray(log.poses)
     cfg = frontend.FrontEndConfig(
@@ -34,7 +30,7 @@ def test_front_end_loss_gradient_matches_finite_differences(data_file):
             grid_size=256, linear_window=0.2, angular_window=math.radians(4.0),
             angular_step=math.radians(1.0), refine_iterations=8,
         ),
-        beams=r.shape[1], keyframes=4,
+        beams=log.ranges.shape[1], keyframes=4,
     )  # fmt: skip
     X = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
     base = CorrelativeParams.default(jnp.float64)._replace(
@@ -44,10 +40,7 @@ def test_front_end_loss_gradient_matches_finite_differences(data_file):
     def loss(theta):
         """Mean squared error of consecutive relative poses against the reference (m^2 + rad^2)."""
         p = base._replace(**{k: jnp.exp(theta[i]) for i, k in enumerate(NAMES)})
-        first = jax.tree.map(lambda v: v[0], X)
-        st = frontend.init(cfg, p, first)
-        _, info = frontend.run(st, jax.tree.map(lambda v: v[1:], X), p, cfg)
-        est = jnp.concatenate([jnp.zeros((1, 3)), info.pose])
+        est = frontend.run_sequence(X, p, cfg).pose  # init on scan 0, one lax.scan over the rest
         d_est = jax.vmap(frontend._between)(est[:-1], est[1:])
         d_ref = jax.vmap(frontend._between)(ref[:-1], ref[1:])
         e = d_est - d_ref
