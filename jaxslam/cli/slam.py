@@ -1,5 +1,7 @@
 """``jaxslam slam LOG``: 2D laser SLAM over a CARMEN log (raw ``.clf.bz2`` or corrected ``.log.gz``);
-``jaxslam slam --port PORT``: the same online, on an RPLIDAR's revolutions as they arrive.
+``jaxslam slam FOLDER``: 3D LiDAR SLAM over a folder of KITTI ``.bin`` scans
+(:mod:`jaxslam.pipelines.slam3d`; ``jaxslam sim street`` writes one);
+``jaxslam slam --port PORT``: the 2D pipeline online, on an RPLIDAR's revolutions as they arrive.
 
 Thin: parses arguments, calls :class:`jaxslam.pipelines.slam.SlamPipeline` (or
 :class:`jaxslam.pipelines.slam_live.LiveSlam` over the driver), writes
@@ -17,9 +19,14 @@ __all__ = ["register", "run"]
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("slam", help="2D laser SLAM over a CARMEN log or a live RPLIDAR")
+    p = subparsers.add_parser(
+        "slam", help="laser SLAM over a CARMEN log, a folder of 3D KITTI scans or a live RPLIDAR"
+    )
     p.add_argument(
-        "log", nargs="?", default=None, help="CARMEN log (.log, .log.gz, .clf, .clf.bz2)"
+        "log",
+        nargs="?",
+        default=None,
+        help="CARMEN log (.log, .log.gz, .clf, .clf.bz2), or a folder of KITTI .bin scans (3D)",
     )
     p.add_argument(
         "--odometry",
@@ -30,10 +37,11 @@ def register(subparsers) -> None:
     p.add_argument(
         "--loops",
         choices=("search", "scancontext", "both", "none"),
-        default="search",
+        default=None,
         help="loop closures: search (scan matching against older submaps near the pose "
         "estimate), scancontext (Scan Context candidates among all older keyframes, each verified "
-        "by scan matching from the descriptor's yaw), both, or none",
+        "by scan matching from the descriptor's yaw), both, or none (default: search in 2D, "
+        "both in 3D)",
     )
     p.add_argument(
         "--backend",
@@ -45,7 +53,8 @@ def register(subparsers) -> None:
     p.add_argument(
         "--reference",
         action="store_true",
-        help="use the log's own FLASER poses as the ATE reference (corrected logs)",
+        help="use the log's own FLASER poses as the ATE reference (corrected logs); for a folder "
+        "of scans, its poses.txt (KITTI format; ATE, drift and loop precision)",
     )
     p.add_argument(
         "--max-scans", type=int, default=None, help="use only the first N scans (default: all)"
@@ -216,6 +225,22 @@ def _check(args) -> None:
             raise ConfigError("--max-scans must be >= 2")
         if args.seed is not None and args.odometry_noise is None:
             raise ConfigError("--seed is the seed of --odometry-noise; give that too")
+        if Path(args.log).is_dir():
+            two_d = [
+                flag(k)
+                for k in ("relations", "odometry_noise", "prior_weights")
+                if getattr(args, k) is not None
+            ]
+            if two_d or args.odometry == "wheel":
+                raise ConfigError(
+                    f"{', '.join(two_d) or '--odometry wheel'}: a folder of 3D scans has no "
+                    "wheel odometry, relations or 2D matcher (CARMEN logs take these)"
+                )
+            if args.reference:
+                require_file(
+                    _reference_file(Path(args.log)), "poses.txt of the scans (--reference)"
+                )
+            return
         if args.odometry_noise is not None:
             if args.odometry == "none":
                 raise ConfigError(
@@ -244,6 +269,14 @@ def _check(args) -> None:
         raise ConfigError(f"--truth {args.truth}: its folder does not exist")
 
 
+def _reference_file(folder: Path) -> Path:
+    """poses.txt beside the scans, or in the folder above (KITTI keeps poses apart)."""
+    for d in (folder, folder.parent):
+        if (d / "poses.txt").is_file():
+            return d / "poses.txt"
+    return folder / "poses.txt"
+
+
 def run(args: argparse.Namespace) -> int:
     _check(args)
     import jax
@@ -251,6 +284,8 @@ def run(args: argparse.Namespace) -> int:
     jax.config.update("jax_enable_x64", True)
     if args.port is not None:
         return _run_live(args)
+    if Path(args.log).is_dir():
+        return _run_3d(args)
 
     from jaxslam.cli._common import StopOnInterrupt, prepare_out, progress, write_summary
     from jaxslam.io.carmen import read_carmen
@@ -272,7 +307,10 @@ def run(args: argparse.Namespace) -> int:
         relations = (r.t1, r.t2, r.delta)
     weights = {} if args.prior_weights is None else {"prior_weights": tuple(args.prior_weights)}
     cfg = SlamConfig(
-        odometry=args.odometry or "wheel", loops=args.loops, backend=args.backend, **weights
+        odometry=args.odometry or "wheel",
+        loops=args.loops or "search",
+        backend=args.backend,
+        **weights,
     )
     bar = progress(total=len(log), desc="slam")
     bar.update(1)
@@ -308,7 +346,7 @@ def _run_live(args: argparse.Namespace) -> int:
     from jaxslam.io.rplidar import DEFAULT_BAUDRATE, RPLidar
     from jaxslam.pipelines.slam_live import LiveSlam, live_config, read_truth, truth_metrics
 
-    cfg = live_config(loops=args.loops, backend=args.backend)
+    cfg = live_config(loops=args.loops or "search", backend=args.backend)
     timeout = 2.0 if args.timeout is None else args.timeout
     motor = args.motor or "dtr"
     beams = args.beams or (720 if args.express else 360)
@@ -350,3 +388,99 @@ def _run_live(args: argparse.Namespace) -> int:
     if truth_error is not None:
         raise truth_error
     return 0
+
+
+def _run_3d(args: argparse.Namespace) -> int:
+    from jaxslam.cli._common import prepare_out, progress, write_summary
+    from jaxslam.errors import DataFormatError
+    from jaxslam.pipelines.odometry import load_scans
+    from jaxslam.pipelines.slam3d import Slam3DConfig, run_slam3d
+
+    pts, mask, stamps, _, _, _ = load_scans(args.log, max_scans=args.max_scans)
+    reference = None
+    if args.reference:
+        from jaxslam.io.trajectory import read_kitti
+
+        ref_path = _reference_file(Path(args.log))
+        reference = read_kitti(ref_path)
+        if len(reference) < len(pts):
+            raise DataFormatError(ref_path, None, f"{len(reference)} poses for {len(pts)} scans")
+        reference = reference[: len(pts)]
+    cfg = Slam3DConfig(loops=args.loops or "both", backend=args.backend)
+    bar = progress(total=len(pts), desc="slam 3d")
+    res = run_slam3d(pts, mask, stamps, cfg, reference=reference, progress=bar.update)
+    bar.close()
+    out = prepare_out(args.out, args)
+    written = write_slam3d_outputs(out, res, cfg, reference)
+    m = res.summary()
+    note = f"{m['scans']} scans, {m['loops_accepted']} loop edges"
+    if m.get("ate_m") is not None:
+        note += f", ATE {m['ate_m']:.3f} m (odometry {m['frontend_ate_m']:.3f} m)"
+    write_summary(out, m, args, outputs=written, note=note)
+    return 0
+
+
+def write_slam3d_outputs(out, res, cfg, reference=None) -> list:
+    """The 3D run's files: trajectory.tum / .csv / .kitti, graph.g2o (SE(3)), heightmap.png with
+    the trajectories and loops, map.pgm + map.yaml (obstacles of the height map), map.ply."""
+    import numpy as np
+
+    from jaxslam.io.atomic import atomic_path
+    from jaxslam.io.g2o import G2OData, write_g2o
+    from jaxslam.io.mapserver import write_map
+    from jaxslam.io.pointcloud import write_ply
+    from jaxslam.io.trajectory import quat_from_rotmat, write_kitti, write_tum
+    from jaxslam.pipelines.slam3d import _inv
+    from jaxslam.plot.slam3d import plot_slam3d
+
+    write_tum(out / "trajectory.tum", res.timestamps, res.poses)
+    write_kitti(out / "trajectory.kitti", res.poses)
+    q = quat_from_rotmat(res.poses[:, :3, :3])
+    rows = np.column_stack([np.arange(len(res.poses)), res.timestamps, res.poses[:, :3, 3], q])
+    with atomic_path(out / "trajectory.csv") as tmp:
+        np.savetxt(
+            tmp,
+            rows,
+            delimiter=",",
+            header="scan_index,timestamp,x,y,z,qx,qy,qz,qw",
+            comments="",
+            fmt=["%d"] + ["%.6f"] * 8,
+        )
+    K = len(res.keyframes)
+    to7 = lambda T: np.concatenate([T[:, :3, 3], quat_from_rotmat(T[:, :3, :3])], 1)  # noqa: E731
+    fe = res.frontend_poses[res.keyframes]
+    om = _inv(fe[:-1]) @ fe[1:]
+    meas = np.concatenate([om, res.loop_measurements]).reshape(-1, 4, 4)
+    st, sr = cfg.odometry_sigma
+    lt, lr = cfg.loop_sigma
+    info_o = np.diag([st**-2] * 3 + [sr**-2] * 3)
+    info_l = np.diag([lt**-2] * 3 + [lr**-2] * 3)
+    L = len(res.loop_edges)
+    write_g2o(
+        out / "graph.g2o",
+        G2OData(
+            dim=3,
+            ids=np.arange(K),
+            poses=to7(res.keyframe_poses),
+            edge_i=np.concatenate([np.arange(K - 1), res.loop_edges[:, 0]]).astype(int),
+            edge_j=np.concatenate([np.arange(1, K), res.loop_edges[:, 1]]).astype(int),
+            edge_meas=to7(meas),
+            edge_info=np.concatenate(
+                [np.repeat(info_o[None], K - 1, 0), np.repeat(info_l[None], L, 0)]
+            ),
+        ),
+    )
+    m = res.heightmap.occupancy(cfg.obstacle_height)
+    write_map(out / "map", m.data, m.resolution, m.origin)
+    write_ply(out / "map.ply", res.map_points)
+    plot_slam3d(res, out / "heightmap.png", reference=reference)
+    return [
+        ("trajectory.tum", "trajectory"),
+        ("trajectory.kitti", "trajectory"),
+        ("trajectory.csv", "trajectory"),
+        ("graph.g2o", "graph"),
+        ("map.pgm", "map"),
+        ("map.yaml", "map"),
+        ("map.ply", "map"),
+        ("heightmap.png", "picture"),
+    ]

@@ -13,10 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxslam.errors import DataFileNotFoundError, DataFormatError
+from jaxslam.errors import ConfigError, DataFileNotFoundError, DataFormatError
 from jaxslam.io.atomic import atomic_path
 
 __all__ = [
+    "write_kitti_bin",
     "PointCloudFile",
     "read_kitti_bin",
     "read_ply",
@@ -91,6 +92,24 @@ def read_kitti_bin(path: str | Path) -> PointCloudFile:
         _finite_fields(path, {"intensity": a[:, 3].astype(np.float64)}),
         str(path),
     )
+
+
+def write_kitti_bin(
+    path: str | Path, points: np.ndarray, intensity: np.ndarray | None = None
+) -> Path:
+    """Write a KITTI Velodyne scan (``x y z reflectance`` little-endian float32 records);
+    reflectance 0 when ``intensity`` is None. Read back by :func:`read_kitti_bin`."""
+    pts = np.asarray(points, np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
+        raise ConfigError(f"write_kitti_bin: points must be finite (N, 3), got {pts.shape}")
+    rec = np.zeros((len(pts), 4), "<f4")
+    rec[:, :3] = pts
+    if intensity is not None:
+        rec[:, 3] = np.asarray(intensity, np.float64).reshape(-1)
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        Path(tmp).write_bytes(rec.tobytes())
+    return path
 
 
 # ----------------------------------------------------------------------------------------- PLY

@@ -1,4 +1,5 @@
-"""Figures of simulated occupancy worlds: the map, people, a robot's route and trajectory."""
+"""Figures of simulated worlds: occupancy maps with people, a robot's route and trajectory; the 3D
+street grid seen from above."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 
 from jaxslam.plot import save_figure  # (importing jaxslam.plot selects Agg without a display)
 
-__all__ = ["plot_grid_world"]
+__all__ = ["plot_grid_world", "plot_street_world"]
 
 
 def plot_grid_world(
@@ -59,4 +60,29 @@ def plot_grid_world(
     ax.set_title(title or f"world {w} x {h} cells at {r} m")
     if route is not None or trajectory is not None or start is not None:
         ax.legend(fontsize=8, loc="upper right")
+    return save_figure(fig, path, dpi=110)
+
+
+def plot_street_world(world, poses: np.ndarray, path: str | Path, *, title: str = "") -> Path:
+    """Top view of a :class:`~jaxslam.sim.lidar3d.BoxWorld` (boxes coloured by height) with the
+    route ``poses`` (S, 4, 4) and its start."""
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    lo, hi = np.asarray(world.lower), np.asarray(world.upper)
+    fig, ax = plt.subplots(figsize=(8, 8))
+    cmap = plt.get_cmap("viridis")
+    top = max(float(hi[:, 2].max()), 1.0)
+    for a, b in sorted(zip(lo, hi, strict=True), key=lambda ab: ab[1][2]):
+        ax.add_patch(Rectangle(a[:2], *(b - a)[:2], color=cmap(b[2] / top), alpha=0.8, lw=0))
+    ax.plot(poses[:, 0, 3], poses[:, 1, 3], "-", color="tab:red", lw=1.2, label="route")
+    ax.plot(poses[:1, 0, 3], poses[:1, 1, 3], "o", color="tab:red", label="start")
+    sm = plt.cm.ScalarMappable(cmap=cmap, norm=plt.Normalize(0, top))
+    fig.colorbar(sm, ax=ax, shrink=0.7, label="box height [m]")
+    ax.set_aspect("equal")
+    ax.autoscale()
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title(title or f"{len(lo)} boxes")
     return save_figure(fig, path, dpi=110)
