@@ -194,7 +194,8 @@ class StreetConfig:
         sidewalk: width of the raised pavement (0.15 m kerb) around each block (m); poles stand
             on it, parked cars and clutter (bins, benches, boxes) along it.
         pole_spacing: mean distance between poles along a kerb (m); car_probability: chance of a
-            parked car per 8 m of kerb; clutter: small objects per kerb on average.
+            parked car per 8 m of kerb; clutter: small objects per kerb on average; balconies:
+            slabs standing out of each facade on average (relief along the walls).
     """
 
     blocks: tuple[int, int] = (3, 3)
@@ -208,6 +209,7 @@ class StreetConfig:
     pole_spacing: float = 15.0
     car_probability: float = 0.3
     clutter: float = 3.0
+    balconies: float = 3.0
 
     def __post_init__(self):
         if min(self.blocks) < 1 or self.lots < 1:
@@ -228,6 +230,27 @@ class StreetConfig:
     @property
     def pitch(self) -> float:
         return self.block + self.street
+
+
+def _balconies(rng, a, b, config, lo, hi):
+    """Slabs standing out of the four facades of the building ``a``-``b`` (balconies, sills,
+    signs): relief along the walls, as real facades have, so that a flat wall is not the only
+    thing a scan sees of a street."""
+    for face in range(4):
+        axis, side = face % 2, face // 2  # facade normal along x (axis 0) or y; low or high side
+        along = 1 - axis
+        for _ in range(rng.poisson(config.balconies)):
+            width = rng.uniform(1.5, 4.0)
+            depth = rng.uniform(0.3, 1.0)
+            z0 = rng.uniform(2.5, max(b[2] - 1.0, 2.6))
+            c = rng.uniform(a[along] + width / 2, max(b[along] - width / 2, a[along] + width / 2))
+            p_lo, p_hi = np.empty(3), np.empty(3)
+            p_lo[along], p_hi[along] = c - width / 2, c + width / 2
+            wall = b[axis] if side else a[axis]
+            p_lo[axis], p_hi[axis] = (wall, wall + depth) if side else (wall - depth, wall)
+            p_lo[2], p_hi[2] = z0, z0 + rng.uniform(0.3, 1.2)
+            lo.append(list(p_lo))
+            hi.append(list(p_hi))
 
 
 def street_world(seed: int = 0, config: StreetConfig = StreetConfig()) -> BoxWorld:
@@ -252,6 +275,7 @@ def street_world(seed: int = 0, config: StreetConfig = StreetConfig()) -> BoxWor
                     h = rng.uniform(*config.heights)
                     lo.append([x0 + u * lot + s[0], y0 + v * lot + s[1], 0.0])
                     hi.append([x0 + (u + 1) * lot - s[2], y0 + (v + 1) * lot - s[3], h])
+                    _balconies(rng, np.array(lo[-1]), np.array(hi[-1]), config, lo, hi)
                     if rng.uniform() < 0.5:  # a shop-front podium, wider than the tower above it
                         g = np.minimum(s, 0.6)
                         lo.append([lo[-1][0] - g[0], lo[-1][1] - g[1], 0.0])
