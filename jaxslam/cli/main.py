@@ -44,6 +44,7 @@ EXAMPLES = {
     "pgo": "jaxslam pgo $JAXSLAM_DATA/lidar/posegraph/intel.g2o --out out/pgo",
     "plan": "jaxslam plan out/slam/map.yaml --start 0 0 --goal 5 2 --out out/plan",
     "sim world": "jaxslam sim world --seed 3 --out out/world",
+    "sim street": "jaxslam sim street --seed 0 --out out/street  # then: jaxslam slam out/street --reference --out out/slam3d",
     "slam": "jaxslam slam $JAXSLAM_DATA/lidar/radish/intel.clf.bz2 --out out/slam",
     "track": "jaxslam track --scenario vo-ma --runs 10 --out out/track",
 }

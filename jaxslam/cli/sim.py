@@ -131,7 +131,8 @@ def run_street(args: argparse.Namespace) -> int:
             "valid_fraction": float(seq.mask.mean()),
         },
         args,
-        outputs=[("poses.txt", "trajectory"), ("times.txt", "times"), (png.name, "picture")],
+        outputs=[(f"{k:06d}.bin", "scan") for k in range(len(seq.poses))]
+        + [("poses.txt", "trajectory"), ("times.txt", "times"), (png.name, "picture")],
         note=f"{len(seq.poses)} scans over {path:.0f} m",
     )
     return 0

@@ -56,6 +56,8 @@ COMMANDS = {
              ["plan", "{missing}", "--start", "0", "0", "--goal", "1", "1"], "DataFileNotFoundError"),
     "sim world": (["sim", "world", "--seed", "2", "--width", "6", "--height", "5"],
                   ["sim", "world", "--seed", "2", "--resolution", "0"], "ConfigError"),
+    "sim street": (["sim", "street", "--scans", "3", "--rings", "4", "--azimuths", "64"],
+                   ["sim", "street", "--scans", "1"], "ConfigError"),
     "slam": (["slam", "{carmen}", "--max-scans", "60"], ["slam", "{missing}"], "DataFileNotFoundError"),
     "track": (["track", "--runs", "1"], ["track", "--runs", "0"], "ConfigError"),
 }  # fmt: skip
