@@ -28,6 +28,7 @@ from jaxslam.pipelines.slam_metrics import (
     compose_poses,
     loop_precision,
     relations_error,
+    speed_summary,
 )
 from jaxslam.place.windowed import (
     DescriptorLoopConfig,
@@ -188,13 +189,7 @@ class SlamResult:
             "time_s": self.time_s,
             "compile_s": self.compile_s,
             "log_duration_s": self.log_duration_s,
-            "realtime_factor": self.log_duration_s / self.time_s if self.time_s > 0 else None,
-            "realtime_factor_excluding_compile": (
-                self.log_duration_s / (self.time_s - self.compile_s)
-                if self.time_s > self.compile_s
-                else None
-            ),
-            "scans_per_s": self.poses.shape[0] / self.time_s if self.time_s > 0 else None,
+            **speed_summary(self.poses.shape[0], self.time_s, self.compile_s, self.log_duration_s),
         }
         out.update(self.metrics)
         return out

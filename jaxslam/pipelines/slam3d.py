@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.errors import ConfigError
+from jaxslam.pipelines.slam_metrics import speed_summary
 from jaxslam.place.scancontext import ScanContextConfig
 from jaxslam.registration.icp import ICPConfig
 from jaxslam.registration.neighbors import VoxelHash
@@ -247,13 +248,7 @@ class Slam3DResult:
             "compile_s": self.compile_s,
             "frontend_s": self.frontend_s,
             "log_duration_s": self.duration_s,
-            "realtime_factor": self.duration_s / self.time_s if self.time_s > 0 else None,
-            "realtime_factor_excluding_compile": (
-                self.duration_s / (self.time_s - self.compile_s)
-                if self.time_s > self.compile_s
-                else None
-            ),
-            "scans_per_s": self.poses.shape[0] / self.time_s if self.time_s > 0 else None,
+            **speed_summary(self.poses.shape[0], self.time_s, self.compile_s, self.duration_s),
         }
         out.update(self.metrics)
         return out

@@ -19,7 +19,7 @@ from jaxslam.geometry import between_poses, compose_poses
 __all__ = [
     "loop_precision",
     "RelationsError", "poses_at_stamps", "relations_error", "align_se2", "ate_se2", "compose_poses",
-    "between_poses",
+    "between_poses", "speed_summary",
 ]  # fmt: skip
 
 
@@ -167,3 +167,15 @@ def loop_precision(
     err = between_poses(between_poses(ref[a], ref[b]), np.asarray(loop_measurements))
     good = (np.hypot(err[:, 0], err[:, 1]) < trans) & (np.abs(np.degrees(err[:, 2])) < rot_deg)
     return {"loops_precision": float(near.mean()), "loops_pose_precision": float(good.mean())}
+
+
+def speed_summary(scans: int, time_s: float, compile_s: float, duration_s: float) -> dict:
+    """The run-speed keys of a SLAM summary: real-time factor with and without the compile time,
+    scans per second (None where a time is zero)."""
+    return {
+        "realtime_factor": duration_s / time_s if time_s > 0 else None,
+        "realtime_factor_excluding_compile": (
+            duration_s / (time_s - compile_s) if time_s > compile_s else None
+        ),
+        "scans_per_s": scans / time_s if time_s > 0 else None,
+    }
