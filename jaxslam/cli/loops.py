@@ -73,6 +73,13 @@ def register(subparsers) -> None:
         help=f"adaboost training logs (default: {', '.join(_DEFAULT_TRAIN)}, minus LOG)",
     )
     p.add_argument("--n-estimators", type=int, default=100, help="adaboost weak classifiers")
+    p.add_argument(
+        "--repasses",
+        type=int,
+        default=3,
+        help="search: passes over every query around the corrected estimate after the pass in "
+        "time order (more loops; 0: none)",
+    )
     p.set_defaults(func=run)
 
 
@@ -95,7 +102,12 @@ def _resolve_log(name: str) -> Path:
 
 def run(args) -> int:
     path = _resolve_log(args.log)  # a missing log answers before the heavy imports
+    import jax
     import numpy as np
+
+    # an application, as the other commands: float64 (the verified search's graph and
+    # registrations; in float32 the incremental search ends elsewhere: CSAIL 3 loops, not 10)
+    jax.config.update("jax_enable_x64", True)
 
     from jaxslam.cli._common import StageBar, prepare_out, write_summary
     from jaxslam.errors import ConfigError
@@ -104,9 +116,16 @@ def run(args) -> int:
     from jaxslam.place import loops as LP
     from jaxslam.plot import place as P
 
-    if args.gt_dist <= 0 or args.exclude_recent < 0 or args.stride < 1 or args.max_range <= 0:
+    if (
+        args.gt_dist <= 0
+        or args.exclude_recent < 0
+        or args.stride < 1
+        or args.max_range <= 0
+        or args.repasses < 0
+    ):
         raise ConfigError(
-            "need --gt-dist > 0, --exclude-recent >= 0, --stride >= 1, --max-range > 0"
+            "need --gt-dist > 0, --exclude-recent >= 0, --stride >= 1, --max-range > 0, "
+            "--repasses >= 0"
         )
     names, train = None, ()
     if args.method == "adaboost":
@@ -136,6 +155,10 @@ def run(args) -> int:
         n_estimators=args.n_estimators,
         train=train,
     )
+    if args.repasses != options.graph.repasses:
+        from dataclasses import replace
+
+        options = replace(options, graph=replace(options.graph, repasses=args.repasses))
     bar = StageBar("jaxslam loops", LP.loop_stages(options))
     try:
         res = LP.detect_loops(log, options, stage=bar)

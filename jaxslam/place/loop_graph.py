@@ -16,7 +16,13 @@ against older scans within ``radius`` of the current estimate, the registered lo
 RMSE, distance of the registered pose: :mod:`jaxslam.place.verify`, test 2) join the graph, the
 graph is solved and the estimate (the solution up to the block, the odometry chain after it)
 replaces the old one. The search window therefore follows the corrected trajectory instead of the
-raw laser odometry, which drifts by metres within a hundred scans on the shared logs. The
+raw laser odometry, which drifts by metres within a hundred scans on the shared logs. Then, up to
+``repasses`` times, every query's candidates around the corrected estimate that were not matched
+before are matched, merged into the rows (a kept row stays) and checked with the rest from that
+estimate: a revisit whose window missed the drifting estimate of the first pass is found once
+later loops have corrected it; a loop of these passes must also agree with the corrected
+estimate (``repass_innovation``). Measured on the whole corrected logs in float64, right accepted
+loops Intel 158 -> 241, ACES 13 -> 24, CSAIL 10 -> 16, none wrong but one on Intel. The
 accepted loops are those the final :func:`graph_check` keeps. This is the loop stage of the 2D
 SLAM pipeline (:mod:`jaxslam.pipelines.slam`) with scans as keyframes and the laser odometry as
 the front end.
@@ -199,6 +205,17 @@ class IncrementalConfig:
             (measured on CSAIL: the false loops the graph kept had constraints 0.12-0.25, the
             true ones 0.41-0.82). The windowed candidates need no such test: their matcher
             window is centred on the estimate's heading.
+        repasses: after the pass in time order, at most this many passes over every query
+            around the corrected estimate (:func:`incremental_search`); 0: none. Measured on
+            the whole corrected logs (float64), accepted right / accepted with 0 and 3
+            (the default): Intel 158 / 159 -> 241 / 242 (F1 0.36 -> 0.50), ACES 13 / 13 ->
+            24 / 24, CSAIL 10 / 10 -> 16 / 16. Without ``repass_innovation`` the third pass
+            on Intel added matches slid 2-3 m along a corridor (251 / 254).
+        repass_innovation: in those passes a registered loop must agree with the corrected
+            estimate's relative pose of its two scans within this distance (m): once a pass of
+            loops has corrected the estimate, the right matches agree with it to decimetres
+            (measured on the Intel prefix of 200 scans: median 0.07 m, p90 0.5 m) and a match
+            slid along a corridor does not (2.7 m).
         accept_distance: an accepted loop's registered pose puts the two scans at most this far
             apart (m). The graph takes every kept loop within the registration's
             ``max_distance``; the accepted set leaves a margin below the 3 m of a revisit for
@@ -213,10 +230,16 @@ class IncrementalConfig:
     pairwise: bool = True
     descriptor_min_constraint: float = 0.3
     accept_distance: float = 2.0
+    repasses: int = 3
+    repass_innovation: float = 1.5
 
     def __post_init__(self):
         if self.block < 1 or self.accept_distance <= 0:
             raise ConfigError("need block >= 1 and accept_distance > 0")
+        if self.repass_innovation <= 0:
+            raise ConfigError(f"repass_innovation must be > 0, got {self.repass_innovation}")
+        if self.repasses < 0:
+            raise ConfigError(f"repasses must be >= 0, got {self.repasses}")
 
 
 class IncrementalResult(NamedTuple):
@@ -277,6 +300,23 @@ def _best_rows(pairs, res, reg, rows: _Rows):
         rows.add(q, pairs[b, 1], res.relative[b], res.score[b], fit, res.rmse[b], reg[b])
 
 
+def _merge_rows(old, kept, new):
+    """Per-query rows ``(q, m, rel, score, fit, rmse, reg)`` of a later pass merged into the
+    earlier ones: a kept row stays; otherwise a registered new row replaces the old one, and any
+    new row replaces an unregistered one. Returns the rows in query order and their ``kept``."""
+    rows = {int(old[0][k]): (tuple(a[k] for a in old), bool(kept[k])) for k in range(len(old[0]))}
+    for k in range(len(new[0])):
+        row = tuple(a[k] for a in new)
+        prev = rows.get(int(row[0]))
+        if prev is None or (not prev[1] and (row[-1] or not prev[0][-1])):
+            rows[int(row[0])] = (row, False)
+    order = sorted(rows)
+    cols = [np.asarray([rows[k][0][c] for k in order]) for c in range(len(old))]
+    cols[0], cols[1], cols[-1] = cols[0].astype(int), cols[1].astype(int), cols[-1].astype(bool)
+    cols[2] = cols[2].astype(float).reshape(-1, 3)
+    return tuple(cols), np.asarray([rows[k][1] for k in order], bool)
+
+
 def incremental_search(
     points, mask, odometry, config: IncrementalConfig = IncrementalConfig(), descriptor=None
 ) -> IncrementalResult:
@@ -311,6 +351,7 @@ def incremental_search(
     rows = _Rows()
     kept = seen = np.zeros(0, bool)
     cap = _capacity(T, T)
+    done: set[tuple[int, int]] = set()  # windowed pairs matched
     for a in range(loop.min_separation, T, config.block):
         e = min(a + config.block, T)
         qs = np.arange(a, e)
@@ -321,6 +362,7 @@ def incremental_search(
         if len(pairs):
             res = match_pairs(pairs, est, points, mask, params, loop)
             tried += len(pairs)
+            done.update(map(tuple, pairs.tolist()))
         else:
             res = None
         if dq.size:
@@ -358,6 +400,25 @@ def incremental_search(
     q, m, rel, score, fit, rmse, reg = rows.arrays()
     if kept.any():  # the kept loops in the final solution
         chk = graph_check(q, m, rel, kept, odometry, gcfg, init=est)
+        kept, est = chk.kept, chk.poses
+    for _ in range(config.repasses if config.windowed else 0):
+        pairs = [p for p in loop_candidates(est, np.arange(loop.min_separation, T), loop)
+                 if p not in done]  # fmt: skip
+        if not pairs:
+            break
+        done.update(pairs)
+        pairs = np.asarray(pairs, int).reshape(-1, 2)
+        res = match_pairs(pairs, est, points, mask, params, loop)
+        tried += len(pairs)
+        inn = between_poses(between_poses(est[pairs[:, 1]], est[pairs[:, 0]]), res.relative)
+        agree = np.hypot(inn[:, 0], inn[:, 1]) <= config.repass_innovation
+        new = _Rows()
+        _best_rows(pairs, res, V._registered(res, vcfg) & agree, new)
+        (q, m, rel, score, fit, rmse, reg), kept = _merge_rows(
+            (q, m, rel, score, fit, rmse, reg), kept, new.arrays()
+        )
+        ok = reg & V.consistent_loops(q, m, rel, reg, est, vcfg) if config.pairwise else reg
+        chk = graph_check(q, m, rel, ok | kept, odometry, gcfg, init=est)
         kept, est = chk.kept, chk.poses
     kept = kept & (np.hypot(rel[:, 0], rel[:, 1]) <= config.accept_distance)
     ver = V.Verification(rel, score, fit, rmse, reg, kept)

@@ -398,7 +398,7 @@ def detect_loops(
             q, m, v, n_pairs = ires.query, ires.match, ires.verification, ires.pairs_evaluated
             accepted = v.consistent
             info.update(registered=int(v.registered.sum()), seeds="scancontext" if o.seeds
-                        else "none", block=icfg.block)  # fmt: skip
+                        else "none", block=icfg.block, repasses=icfg.repasses)  # fmt: skip
         else:
             sres = V.search_loops(pts, mask, odo, scfg)
             q, m, v, n_pairs = sres.query, sres.match, sres.verification, sres.pairs_evaluated

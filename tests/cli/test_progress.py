@@ -1,13 +1,10 @@
-"""Progress bars of the CLI: a known total, compilation as its own step, silent off a terminal;
-the tracking pipeline's runs in groups (what its bar counts)."""
+"""Progress bars of the CLI: a known total, compilation as its own step, silent off a terminal
+(the tracking pipeline's runs in groups, what its bar counts: tests/tracking/test_cli.py)."""
 
 from __future__ import annotations
 
 import io
 import sys
-
-import numpy as np
-import pytest
 
 from jaxslam.cli._common import CountBar, StageBar
 
@@ -68,25 +65,6 @@ def test_bars_are_silent_off_a_terminal(monkeypatch):
     cb("F", 3, 3)
     cb.close()
     assert err.getvalue() == ""
-
-
-def test_tracking_runs_in_groups():
-    """3 runs in groups of 2 (the last group padded with a copy, dropped): the callback sees the
-    compile step, then each group; three different runs; the means over exactly those three.
-    (Groups of 2 share the compiled program of tests/tracking/test_cli.py's 2-run command.)"""
-    from jaxslam.pipelines.track import run_tracking
-
-    calls = []
-    res = run_tracking("vo-ma", 3, 0, group_size=2, callback=lambda *a: calls.append(a))
-    assert calls == [("GM-PHD", 0, 3), ("GM-PHD", 0, 3), ("GM-PHD", 2, 3), ("GM-PHD", 3, 3)]
-    f = res.filters["GM-PHD"]
-    assert f.ospa_per_run.shape == (3,) and f.cardinality_error_per_run.shape == (3,)
-    assert len(set(np.round(f.ospa_per_run, 6))) == 3  # three different runs, not copies
-    s = res.summary()
-    assert s["mean_ospa"] == pytest.approx(float(f.ospa_per_run.mean()))
-    assert s["runs"] == 3 and s["filter"] == "GM-PHD" and s["ospa_cutoff_m"] == 100.0
-    # the curve is the mean over the three runs, not over the padded four
-    np.testing.assert_allclose(f.ospa_curve.mean(), f.ospa_per_run.mean(), rtol=1e-5)
 
 
 def test_loops_stages_are_the_ones_reported(data_file):

@@ -122,3 +122,6 @@ def test_loops_bad_input(tmp_path, capsys):
     assert "DataFormatError" in capsys.readouterr().err
     assert main(["loops", "no-such-log", "--out", str(tmp_path / "o")]) == 2
     assert main(["loops", str(bad), "--out", str(tmp_path / "o"), "--gt-dist", "-1"]) == 2
+    capsys.readouterr()
+    assert main(["loops", str(bad), "--out", str(tmp_path / "o"), "--repasses", "-1"]) == 2
+    assert "--repasses >= 0" in capsys.readouterr().err

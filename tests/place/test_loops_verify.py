@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from sklearn.metrics import precision_score, recall_score
 
+from jaxslam.errors import ConfigError
 from jaxslam.io.carmen import read_carmen, scans_to_points
 from jaxslam.place import evaluate as E
 from jaxslam.place import loop_graph as LG
@@ -93,6 +94,35 @@ def test_graph_check_rejects_planted_false_run():
     # the same loops without the graph check's rejection (a plain solve) keep every false one
     plain = LG.graph_check(q, m, rel, ok, odo, replace(cfg, max_translation=1e3, max_rotation=10.0))
     assert plain.kept.all()
+
+
+def test_merge_rows_of_a_later_pass_by_hand():
+    """A later pass's rows: a kept row stays, a registered row replaces an unkept one, any row
+    replaces an unregistered one, an unregistered row never replaces a registered one, a new
+    query joins in query order; ``kept`` follows its rows (new rows are not kept)."""
+    from jaxslam.place.loop_graph import IncrementalConfig, _merge_rows
+
+    def rows(q, m, reg):
+        n = len(q)
+        rel = np.c_[np.asarray(m, float), np.zeros(n), np.zeros(n)]  # dx = match: traceable
+        return (np.asarray(q), np.asarray(m), rel, np.asarray(m) / 10.0, np.full(n, 0.5),
+                np.full(n, 0.05), np.asarray(reg, bool))  # fmt: skip
+
+    # queries 60 (kept), 61 (registered, not kept), 62 (unregistered), 63 (registered)
+    old = rows([60, 61, 62, 63], [1, 2, 3, 4], [True, True, False, True])
+    kept = np.array([True, False, False, False])
+    # new rows: 60 registered, 61 registered, 62 unregistered, 63 unregistered, 55 new
+    new = rows([55, 60, 61, 62, 63], [9, 10, 11, 12, 13], [False, True, True, False, False])
+    (q, m, rel, score, fit, rmse, reg), k = _merge_rows(old, kept, new)
+    assert q.tolist() == [55, 60, 61, 62, 63]
+    assert m.tolist() == [9, 1, 11, 12, 4]
+    assert reg.tolist() == [False, True, True, False, True]
+    assert k.tolist() == [False, True, False, False, False]
+    np.testing.assert_array_equal(rel[:, 0], m)  # every column moved with its row
+    np.testing.assert_array_equal(score, m / 10.0)
+    assert rel.shape == (5, 3) and q.dtype.kind == "i" and reg.dtype == bool
+    with pytest.raises(ConfigError, match="repasses"):
+        IncrementalConfig(repasses=-1)
 
 
 def test_accepted_metrics_by_hand():
@@ -217,9 +247,9 @@ def prefix_log(data_file):
 def test_accepted_loop_precision(prefix_log, name, scans, method, min_right):
     """Precision of the accepted (registered, pairwise-consistent, graph-checked) loops on an
     Intel prefix (the search) and the whole ACES log (Scan Context, verified), with a floor on
-    the right ones (accepting nothing fails). Measured here: Intel 200 scans passes in 137 s;
-    whole logs (README): search 158 of 159 right on Intel, 13 of 13 on ACES, 10 of 10 on CSAIL;
-    verified Scan Context 49 / 8 / 8, all right. The registered candidates alone: 0.33-0.74.
+    the right ones (accepting nothing fails). Measured here: Intel 200 scans passes in 57 s;
+    whole logs (README, float64, 3 repasses): search 241 of 242 right on Intel, 24 of 24 on
+    ACES, 16 of 16 on CSAIL; verified Scan Context 49 / 8 / 8, all right. The registered candidates alone: 0.33-0.74.
     ACES and CSAIL have their revisits after scan 300, so no shorter prefix tests them."""
     from jaxslam.place import loops as LP
 

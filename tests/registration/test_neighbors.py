@@ -77,8 +77,9 @@ def _clumpy(d, seed):
     )
 
 
-@pytest.mark.parametrize("d", [2, 3])
-@pytest.mark.parametrize("block,cap", [(3, 4), (2, 3)])
+# each dimension once, and each (block, capacity) setting once (the four combinations cost
+# twice the suite time for no other code path)
+@pytest.mark.parametrize("d,block,cap", [(2, 3, 4), (3, 2, 3)])
 def test_exact_voxel_hash_equals_kdtree_at_any_distance(d, block, cap):
     """VoxelHash(exact=True): nearest and the 12 nearest equal a KD-tree for every query, with
     full buckets, far outliers, queries far outside the cloud and a query mask; under vmap too."""
