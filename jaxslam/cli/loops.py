@@ -154,11 +154,8 @@ def run(args) -> int:
         stride=args.stride,
         n_estimators=args.n_estimators,
         train=train,
+        graph=LP.LG.IncrementalConfig(repasses=args.repasses),
     )
-    if args.repasses != options.graph.repasses:
-        from dataclasses import replace
-
-        options = replace(options, graph=replace(options.graph, repasses=args.repasses))
     bar = StageBar("jaxslam loops", LP.loop_stages(options))
     try:
         res = LP.detect_loops(log, options, stage=bar)

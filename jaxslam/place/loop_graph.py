@@ -304,17 +304,19 @@ def _merge_rows(old, kept, new):
     """Per-query rows ``(q, m, rel, score, fit, rmse, reg)`` of a later pass merged into the
     earlier ones: a kept row stays; otherwise a registered new row replaces the old one, and any
     new row replaces an unregistered one. Returns the rows in query order and their ``kept``."""
-    rows = {int(old[0][k]): (tuple(a[k] for a in old), bool(kept[k])) for k in range(len(old[0]))}
-    for k in range(len(new[0])):
-        row = tuple(a[k] for a in new)
-        prev = rows.get(int(row[0]))
-        if prev is None or (not prev[1] and (row[-1] or not prev[0][-1])):
-            rows[int(row[0])] = (row, False)
-    order = sorted(rows)
-    cols = [np.asarray([rows[k][0][c] for k in order]) for c in range(len(old))]
-    cols[0], cols[1], cols[-1] = cols[0].astype(int), cols[1].astype(int), cols[-1].astype(bool)
-    cols[2] = cols[2].astype(float).reshape(-1, 3)
-    return tuple(cols), np.asarray([rows[k][1] for k in order], bool)
+    at = {int(v): k for k, v in enumerate(old[0])}
+    keep_old = np.ones(len(old[0]), bool)
+    take_new = np.zeros(len(new[0]), bool)
+    for k, v in enumerate(new[0]):
+        j = at.get(int(v))
+        if j is None or (not kept[j] and (new[-1][k] or not old[-1][j])):
+            take_new[k] = True
+            if j is not None:
+                keep_old[j] = False
+    cols = [np.concatenate([o[keep_old], n[take_new]]) for o, n in zip(old, new, strict=True)]
+    kept = np.concatenate([kept[keep_old], np.zeros(int(take_new.sum()), bool)])
+    order = np.argsort(cols[0], kind="stable")
+    return tuple(c[order] for c in cols), kept[order]
 
 
 def incremental_search(
@@ -347,6 +349,10 @@ def incremental_search(
         c = V.scan_constraint(points, mask)
         pinned = np.minimum(c[dpairs[:, 0]], c[dpairs[:, 1]]) >= config.descriptor_min_constraint
         tried += dq.size
+
+    def supported(q, m, rel, reg):  # registered, with the pairwise support when asked
+        return reg & V.consistent_loops(q, m, rel, reg, est, vcfg) if config.pairwise else reg
+
     est = odometry.copy()
     rows = _Rows()
     kept = seen = np.zeros(0, bool)
@@ -382,7 +388,7 @@ def incremental_search(
         q, m, rel, *_, reg = rows.arrays()
         grow = np.zeros(len(q) - before, bool)
         kept, seen = np.concatenate([kept, grow]), np.concatenate([seen, grow])
-        ok = reg & V.consistent_loops(q, m, rel, reg, est, vcfg) if config.pairwise else reg
+        ok = supported(q, m, rel, reg)
         if not (ok & ~seen).any():
             continue
         seen = seen | ok
@@ -397,9 +403,9 @@ def incremental_search(
         if good.size:
             est[:e] = sol
             est = _propagate(est, odometry, e)
-    q, m, rel, score, fit, rmse, reg = rows.arrays()
+    cols = rows.arrays()
     if kept.any():  # the kept loops in the final solution
-        chk = graph_check(q, m, rel, kept, odometry, gcfg, init=est)
+        chk = graph_check(*cols[:3], kept, odometry, gcfg, init=est)
         kept, est = chk.kept, chk.poses
     for _ in range(config.repasses if config.windowed else 0):
         pairs = [p for p in loop_candidates(est, np.arange(loop.min_separation, T), loop)
@@ -414,12 +420,11 @@ def incremental_search(
         agree = np.hypot(inn[:, 0], inn[:, 1]) <= config.repass_innovation
         new = _Rows()
         _best_rows(pairs, res, V._registered(res, vcfg) & agree, new)
-        (q, m, rel, score, fit, rmse, reg), kept = _merge_rows(
-            (q, m, rel, score, fit, rmse, reg), kept, new.arrays()
-        )
-        ok = reg & V.consistent_loops(q, m, rel, reg, est, vcfg) if config.pairwise else reg
-        chk = graph_check(q, m, rel, ok | kept, odometry, gcfg, init=est)
+        cols, kept = _merge_rows(cols, kept, new.arrays())
+        q, m, rel, *_, reg = cols
+        chk = graph_check(q, m, rel, supported(q, m, rel, reg) | kept, odometry, gcfg, init=est)
         kept, est = chk.kept, chk.poses
+    q, m, rel, score, fit, rmse, reg = cols
     kept = kept & (np.hypot(rel[:, 0], rel[:, 1]) <= config.accept_distance)
     ver = V.Verification(rel, score, fit, rmse, reg, kept)
     return IncrementalResult(q, m, ver, est, tried)

@@ -290,6 +290,12 @@ def _scancontext(log, o: LoopOptions, threshold: float) -> LoopResult:
     return scancontext_loops(spts, smask, cfg, threshold)
 
 
+def _search_config(o: LoopOptions) -> V.SearchConfig:
+    """The search's configuration with the options' ``exclude_recent`` and verification."""
+    loop = replace(o.search.loop, min_separation=o.exclude_recent)
+    return replace(o.search, loop=loop, verify=o.verify_config)
+
+
 def loop_stages(options: LoopOptions) -> list[str]:
     """The named stages :func:`detect_loops` reports, in order, for these options."""
     o = options
@@ -387,20 +393,21 @@ def detect_loops(
                     pair_average_precision=ap, positive_pairs=int(labels.sum()),
                     weak_classifiers=clf.num_weak, top_features=clf.top_features(5))  # fmt: skip
     else:
-        scfg = replace(o.search, loop=replace(o.search.loop, min_separation=o.exclude_recent))
+        scfg = _search_config(o)
         if o.verifying:
             desc = None
             if o.seeds:
                 seeds = _scancontext(log, o, 0.3)
                 desc = (seeds.query, seeds.match, seeds.yaw)
-            icfg = replace(o.graph, search=replace(scfg, verify=o.verify_config))
+            icfg = replace(o.graph, search=scfg)
             ires = LG.incremental_search(pts, mask, odo, icfg, descriptor=desc)
             q, m, v, n_pairs = ires.query, ires.match, ires.verification, ires.pairs_evaluated
             accepted = v.consistent
             info.update(registered=int(v.registered.sum()), seeds="scancontext" if o.seeds
                         else "none", block=icfg.block, repasses=icfg.repasses)  # fmt: skip
         else:
-            sres = V.search_loops(pts, mask, odo, scfg)
+            # unverified: the search with its own matcher settings (``search.verify``)
+            sres = V.search_loops(pts, mask, odo, replace(scfg, verify=o.search.verify))
             q, m, v, n_pairs = sres.query, sres.match, sres.verification, sres.pairs_evaluated
             accepted = v.score >= scfg.loop.min_score
         info.update(search_radius_m=scfg.loop.radius, pairs_evaluated=n_pairs,
@@ -422,9 +429,7 @@ def detect_loops(
         tv = time.perf_counter()
         cand = np.ones(Q, bool) if prefilter is None else np.asarray(prefilter, bool)
         idx = np.flatnonzero(cand)
-        scfg = replace(o.search, loop=replace(o.search.loop, min_separation=o.exclude_recent),
-                       verify=o.verify_config)  # fmt: skip
-        icfg = replace(o.graph, search=scfg, windowed=False)
+        icfg = replace(o.graph, search=_search_config(o), windowed=False)
         desc = (res.query[idx], res.match[idx], res.yaw[idx])
         ires = LG.incremental_search(pts, mask, odo, icfg, descriptor=desc)
         row = {int(qq): k for k, qq in enumerate(ires.query)}  # one row per candidate's query

@@ -92,8 +92,9 @@ class TrainConfig:
             and self.translation_weight >= 0
         ):
             raise ConfigError(
-                "TrainConfig needs learning_rate > 0, 0 < decay_rate <= 1 and pose_weight >= 0, "
-                f"got {self.learning_rate}, {self.decay_rate}, {self.pose_weight}"
+                "TrainConfig needs learning_rate > 0, 0 < decay_rate <= 1, pose_weight >= 0 and "
+                f"translation_weight >= 0, got {self.learning_rate}, {self.decay_rate}, "
+                f"{self.pose_weight}, {self.translation_weight}"
             )
         if self.eval_every < 0 or not self.emd_epsilon > 0:
             raise ConfigError("TrainConfig.eval_every must be >= 0 and emd_epsilon > 0")
