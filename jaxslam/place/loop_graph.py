@@ -21,8 +21,9 @@ raw laser odometry, which drifts by metres within a hundred scans on the shared 
 before are matched, merged into the rows (a kept row stays) and checked with the rest from that
 estimate: a revisit whose window missed the drifting estimate of the first pass is found once
 later loops have corrected it; a loop of these passes must also agree with the corrected
-estimate (``repass_innovation``). Measured on the whole corrected logs in float64, right accepted
-loops Intel 158 -> 241, ACES 13 -> 24, CSAIL 10 -> 16, none wrong but one on Intel. The
+estimate (``repass_innovation``). Measured on the whole corrected logs in float64 with the
+laser odometry's turn retry (:class:`jaxslam.place.verify.OdometryConfig`), right / accepted
+loops Intel 233 / 234, ACES 42 / 42, CSAIL 14 / 14. The
 accepted loops are those the final :func:`graph_check` keeps. This is the loop stage of the 2D
 SLAM pipeline (:mod:`jaxslam.pipelines.slam`) with scans as keyframes and the laser odometry as
 the front end.
@@ -207,15 +208,17 @@ class IncrementalConfig:
             window is centred on the estimate's heading.
         repasses: after the pass in time order, at most this many passes over every query
             around the corrected estimate (:func:`incremental_search`); 0: none. Measured on
-            the whole corrected logs (float64), accepted right / accepted with 0 and 3
-            (the default): Intel 158 / 159 -> 241 / 242 (F1 0.36 -> 0.50), ACES 13 / 13 ->
-            24 / 24, CSAIL 10 / 10 -> 16 / 16. Without ``repass_innovation`` the third pass
-            on Intel added matches slid 2-3 m along a corridor (251 / 254).
+            the whole corrected logs (float64, before the odometry's turn retry), accepted
+            right / accepted with 0 and 3: Intel 158 / 159 -> 241 / 242 (F1 0.36 -> 0.50),
+            ACES 13 / 13 -> 24 / 24, CSAIL 10 / 10 -> 16 / 16. Without ``repass_innovation``
+            the third pass on Intel added matches slid 2-3 m along a corridor (251 / 254).
         repass_innovation: in those passes a registered loop must agree with the corrected
             estimate's relative pose of its two scans within this distance (m): once a pass of
             loops has corrected the estimate, the right matches agree with it to decimetres
             (measured on the Intel prefix of 200 scans: median 0.07 m, p90 0.5 m) and a match
-            slid along a corridor does not (2.7 m).
+            slid along a corridor does not (2.7 m). With the odometry's turn retry, Intel
+            with 1.5 / 1.25 / 1.0 m: 242 / 246, 235 / 236, 233 / 234 right (1.0 m: ACES 42 / 42,
+            CSAIL 14 / 14).
         accept_distance: an accepted loop's registered pose puts the two scans at most this far
             apart (m). The graph takes every kept loop within the registration's
             ``max_distance``; the accepted set leaves a margin below the 3 m of a revisit for
@@ -231,7 +234,7 @@ class IncrementalConfig:
     descriptor_min_constraint: float = 0.3
     accept_distance: float = 2.0
     repasses: int = 3
-    repass_innovation: float = 1.5
+    repass_innovation: float = 1.0
 
     def __post_init__(self):
         if self.block < 1 or self.accept_distance <= 0:

@@ -168,7 +168,17 @@ class OdometryConfig:
     (``prior_translation``, 1/m) decides along a corridor, where the scan alone cannot. The
     previous scan's likelihood field is built from its outline (:func:`_densify`) and squashed
     hard (``gain``): with the matcher's default gain the field is higher where the target's
-    returns are dense (near its sensor), and the match is drawn to zero motion. A score below
+    returns are dense (near its sensor), and the match is drawn to zero motion. A match scoring
+    below ``retry_score`` is searched again in two more windows, centred on a turn of
+    ``+-retry_turn``, and the best of the three is taken. Measured on the shared corrected logs
+    (float64): ACES has one 78.5-degree step, past the window, matched at 0.3 degrees with score
+    0.44 (99 % of its steps score above 0.66), which left the odometry 100 degrees off for the
+    rest of the log; Intel one 31.5-degree step matched 56 degrees off at 0.44. The retry finds
+    both (error 0 and 1 degree). It is not free: on CSAIL a step scoring 0.48 and 6 degrees off
+    goes to 35 degrees off, and at ``retry_score`` 0.6 an Intel step scoring 0.59 went from 3.6
+    to 23 degrees off. Whole-log verified loops (``jaxslam loops --method search``) with it
+    (and ``repass_innovation`` 1.0 m) and without it (1.5 m): ACES 42 / 42 right against
+    24 / 24, Intel 233 / 234 against 241 / 242, CSAIL 14 / 14 against 16 / 16. A score below
     ``min_score`` (a failed match) keeps the previous step's motion.
     """
 
@@ -188,9 +198,18 @@ class OdometryConfig:
     gain: float = 3.0
     prior_translation: float = 0.2
     min_score: float = 0.2
+    retry_score: float = 0.5
+    retry_turn: float = math.radians(75.0)
     query_range: float = 20.0
     densify: int = 4
     max_gap: float = 1.5
+
+    def __post_init__(self):
+        if not 0 <= self.retry_score <= 1 or self.retry_turn <= 0:
+            raise ConfigError(
+                f"need 0 <= retry_score <= 1 and retry_turn > 0, got {self.retry_score}, "
+                f"{self.retry_turn}"
+            )
 
 
 def _densify(p, m, k: int, max_gap: float):
@@ -211,6 +230,11 @@ def _densify(p, m, k: int, max_gap: float):
     return jnp.concatenate([p, mid.reshape(-1, 2)]), jnp.concatenate([m, mid_m.reshape(-1)])
 
 
+def _higher_score(a, b):
+    """The match (a pytree with ``score``) of the higher score; ``b`` on a tie."""
+    return jax.tree.map(lambda u, v: jnp.where(a.score > b.score, u, v), a, b)
+
+
 @partial(jax.jit, static_argnames=("config",))
 def _odometry_scan(points, mask, params, config: OdometryConfig):
     m = config.matcher
@@ -226,6 +250,14 @@ def _odometry_scan(points, mask, params, config: OdometryConfig):
         grid = likelihood_grid(a, am, z[:2], params, m)
         prior = jnp.stack([last[0], last[1], z[2]])
         r = correlative_match(grid, b, bm, prior, params, m)
+
+        def retry(r):  # two windows centred on a turn of +-retry_turn, the best of three
+            for s in (-1.0, 1.0):
+                turned = prior.at[2].set(s * config.retry_turn)
+                r = _higher_score(correlative_match(grid, b, bm, turned, params, m), r)
+            return r
+
+        r = jax.lax.cond(r.score < config.retry_score, retry, lambda r: r, r)
         step = jnp.where(r.score >= config.min_score, r.pose, last)
         return step, (step, r.score)
 

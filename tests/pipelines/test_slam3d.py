@@ -78,8 +78,11 @@ def test_heightmap_occupancy_of_a_box():
 
 @pytest.fixture(scope="module")
 def drive():
-    # 10 Hz at 10 m/s, a 32-ring sensor with 256 azimuths: 268 scans
-    return street_sequence(0, route=ROUTE, street=STREETS, lidar=Lidar3DConfig(azimuths=256))
+    # 5 Hz at up to 10 m/s (up to 2 m between scans), a 32-ring sensor with 256 azimuths: 134
+    # scans
+    return street_sequence(
+        0, route=ROUTE, street=STREETS, lidar=Lidar3DConfig(azimuths=256), rate=5.0
+    )
 
 
 def _kiss(seq):

@@ -173,6 +173,28 @@ def test_registration_against_reference_and_wrong_candidate(aces):
     assert not ver.registered[3] and ver.fitness[3] < 0.5
 
 
+def test_laser_odometry_finds_a_turn_past_its_window(data_file):
+    """A step that turns by 78 degrees, past the matcher's +-50-degree window (the corrected
+    logs turn by up to 80 degrees between scans), is found by the retry windows: the scan is a
+    real ACES scan seen again from a pose turned by 78 degrees and shifted by (0.3, -0.2) m."""
+    log = read_carmen(data_file("lidar", "carmen2d", "aces-corrected.log.gz"), max_scans=4)
+    pts, mask = scans_to_points(log, max_range=80.0)
+    cfg = V.OdometryConfig()
+    turn = np.radians(78.0)
+    assert cfg.matcher.angular_window < turn - np.radians(20.0)
+    step = np.array([0.3, -0.2, turn])
+    c, s = np.cos(turn), np.sin(turn)
+    # points of scan 3 in a frame at ``step`` (in scan 3's frame): R^T (p - t)
+    seen = (pts[3] - step[:2]) @ np.array([[c, -s], [s, c]])
+    poses, score = V.laser_odometry(np.stack([pts[3], seen]), np.stack([mask[3], mask[3]]), cfg)
+    # the weak motion prior pulls the translation toward the previous step's (zero): measured
+    # (0.235, -0.165)
+    np.testing.assert_allclose(poses[1, :2], step[:2], atol=0.1)
+    assert abs(poses[1, 2] - turn) < np.radians(1.0) and score[0] > cfg.retry_score
+    with pytest.raises(ConfigError, match="retry_turn"):
+        V.OdometryConfig(retry_turn=0.0)
+
+
 def _read(out):
     import csv
     import json
@@ -248,8 +270,8 @@ def test_accepted_loop_precision(prefix_log, name, scans, method, min_right):
     """Precision of the accepted (registered, pairwise-consistent, graph-checked) loops on an
     Intel prefix (the search) and the whole ACES log (Scan Context, verified), with a floor on
     the right ones (accepting nothing fails). Measured here: Intel 200 scans passes in 57 s;
-    whole logs (README, float64, 3 repasses): search 241 of 242 right on Intel, 24 of 24 on
-    ACES, 16 of 16 on CSAIL; verified Scan Context 49 / 8 / 8, all right. The registered candidates alone: 0.33-0.74.
+    whole logs (README, float64, 3 repasses): search 233 of 234 right on Intel, 42 of 42 on
+    ACES, 14 of 14 on CSAIL; verified Scan Context 49 / 8 / 8, all right. The registered candidates alone: 0.33-0.74.
     ACES and CSAIL have their revisits after scan 300, so no shorter prefix tests them."""
     from jaxslam.place import loops as LP
 
