@@ -78,11 +78,8 @@ def test_heightmap_occupancy_of_a_box():
 
 @pytest.fixture(scope="module")
 def drive():
-    # 5 Hz at up to 10 m/s (up to 2 m between scans), a 32-ring sensor with 256 azimuths: 134
-    # scans
-    return street_sequence(
-        0, route=ROUTE, street=STREETS, lidar=Lidar3DConfig(azimuths=256), rate=5.0
-    )
+    # 10 Hz at 10 m/s, a 32-ring sensor with 256 azimuths: 268 scans
+    return street_sequence(0, route=ROUTE, street=STREETS, lidar=Lidar3DConfig(azimuths=256))
 
 
 def _kiss(seq):
