@@ -419,8 +419,10 @@ def incremental_search(
         pairs = np.asarray(pairs, int).reshape(-1, 2)
         res = match_pairs(pairs, est, points, mask, params, loop)
         tried += len(pairs)
-        inn = between_poses(between_poses(est[pairs[:, 1]], est[pairs[:, 0]]), res.relative)
-        agree = np.hypot(inn[:, 0], inn[:, 1]) <= config.repass_innovation
+        # the registered pose against the corrected estimate's, as a loop's residual
+        agree = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative)[0] <= (
+            config.repass_innovation
+        )
         new = _Rows()
         _best_rows(pairs, res, V._registered(res, vcfg) & agree, new)
         cols, kept = _merge_rows(cols, kept, new.arrays())

@@ -170,7 +170,7 @@ class OdometryConfig:
     hard (``gain``): with the matcher's default gain the field is higher where the target's
     returns are dense (near its sensor), and the match is drawn to zero motion. A match scoring
     below ``retry_score`` is searched again in two more windows, centred on a turn of
-    ``+-retry_turn``, and the best of the three is taken. Measured on the shared corrected logs
+    ``+-retry_turn``, and the best of the three is taken (``retry_score`` 0: never). Measured on the shared corrected logs
     (float64): ACES has one 78.5-degree step, past the window, matched at 0.3 degrees with score
     0.44 (99 % of its steps score above 0.66), which left the odometry 100 degrees off for the
     rest of the log; Intel one 31.5-degree step matched 56 degrees off at 0.44. The retry finds

@@ -271,7 +271,8 @@ def test_accepted_loop_precision(prefix_log, name, scans, method, min_right):
     Intel prefix (the search) and the whole ACES log (Scan Context, verified), with a floor on
     the right ones (accepting nothing fails). Measured here: Intel 200 scans passes in 57 s;
     whole logs (README, float64, 3 repasses): search 233 of 234 right on Intel, 42 of 42 on
-    ACES, 14 of 14 on CSAIL; verified Scan Context 49 / 8 / 8, all right. The registered candidates alone: 0.33-0.74.
+    ACES, 14 of 14 on CSAIL; verified Scan Context 49 / 8 / 8, all right. The registered
+    candidates alone: 0.33-0.74.
     ACES and CSAIL have their revisits after scan 300, so no shorter prefix tests them."""
     from jaxslam.place import loops as LP
 
