@@ -22,8 +22,9 @@ before are matched, merged into the rows (a kept row stays) and checked with the
 estimate: a revisit whose window missed the drifting estimate of the first pass is found once
 later loops have corrected it; a loop of these passes must also agree with the corrected
 estimate (``repass_innovation``). Measured on the whole corrected logs in float64 with the
-laser odometry's turn retry (:class:`jaxslam.place.verify.OdometryConfig`), right / accepted
-loops Intel 233 / 234, ACES 42 / 42, CSAIL 14 / 14. The
+laser odometry's turn retry (:class:`jaxslam.place.verify.OdometryConfig`) and candidates
+facing within 120 degrees of the query (:class:`jaxslam.place.verify.SearchConfig`), right /
+accepted loops Intel 251 / 253, ACES 43 / 43, CSAIL 16 / 16. The
 accepted loops are those the final :func:`graph_check` keeps. This is the loop stage of the 2D
 SLAM pipeline (:mod:`jaxslam.pipelines.slam`) with scans as keyframes and the laser odometry as
 the front end.
@@ -219,6 +220,11 @@ class IncrementalConfig:
             slid along a corridor does not (2.7 m). With the odometry's turn retry, Intel
             with 1.5 / 1.25 / 1.0 m: 242 / 246, 235 / 236, 233 / 234 right (1.0 m: ACES 42 / 42,
             CSAIL 14 / 14).
+        repass_next: in those passes a query whose nearest candidates were all matched
+            before takes the next nearest ones (:func:`loop_candidates`' ``exclude``) instead of
+            none. Off: measured on the whole corrected Intel log (float64), 269 right of 273
+            accepted (precision 0.985, F1 0.54) against 233 / 234: more right loops, and three
+            wrong ones from a room the estimate had not yet placed.
         accept_distance: an accepted loop's registered pose puts the two scans at most this far
             apart (m). The graph takes every kept loop within the registration's
             ``max_distance``; the accepted set leaves a margin below the 3 m of a revisit for
@@ -235,6 +241,7 @@ class IncrementalConfig:
     accept_distance: float = 2.0
     repasses: int = 3
     repass_innovation: float = 1.0
+    repass_next: bool = False
 
     def __post_init__(self):
         if self.block < 1 or self.accept_distance <= 0:
@@ -411,8 +418,11 @@ def incremental_search(
         chk = graph_check(*cols[:3], kept, odometry, gcfg, init=est)
         kept, est = chk.kept, chk.poses
     for _ in range(config.repasses if config.windowed else 0):
-        pairs = [p for p in loop_candidates(est, np.arange(loop.min_separation, T), loop)
-                 if p not in done]  # fmt: skip
+        qs = np.arange(loop.min_separation, T)
+        if config.repass_next:
+            pairs = loop_candidates(est, qs, loop, exclude=done)
+        else:
+            pairs = [p for p in loop_candidates(est, qs, loop) if p not in done]
         if not pairs:
             break
         done.update(pairs)

@@ -398,7 +398,12 @@ class SearchConfig:
     Attributes:
         loop: the SLAM loop stage's configuration with scans as keyframes: ``radius`` around the
             query's odometry estimate, ``min_separation`` = the recent scans a query may not
-            match, ``every``, ``per_query``, the matcher window around the odometry estimate.
+            match, ``every``, ``per_query``, the matcher window around the odometry estimate;
+            ``max_turn`` 120 degrees: a 180-degree scanner passing a place the other way sees
+            its other half. Measured on the whole corrected logs (float64, the CLI's options),
+            right / accepted with pi (no limit) / 120 / 100 degrees: Intel 233 / 234,
+            251 / 253 (F1 0.49 -> 0.52), 249 / 252 (precision 0.988); ACES 42 / 42, 43 / 43,
+            45 / 45; CSAIL 14 / 14, 16 / 16, 16 / 16.
         verify: thresholds and consistency of the verification (its ``loop`` is not used: the
             search's match is the registration).
     """
@@ -419,6 +424,7 @@ class SearchConfig:
             submap_half=0,
             every=1,
             per_query=2,
+            max_turn=math.radians(120.0),
             batch=16,
             inlier_distance=0.1,
         )

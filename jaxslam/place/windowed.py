@@ -45,6 +45,12 @@ class LoopConfig:
         submap_half: the submap is the candidate keyframe +- this many keyframes.
         every: query every this many keyframes.
         per_query: candidates tried per query (nearest first).
+        spread: two candidates of one query lie more than ``max(submap_half, spread)`` keyframes
+            apart (0: ``submap_half``): with a one-scan submap the two nearest scans are
+            usually neighbours on one pass, and a second pass by the place is never tried.
+        max_turn: candidates whose estimated heading differs from the query's by more than
+            this (rad) are not tried (pi: all): a scanner of less than 360 degrees sees a
+            place's other half when it passes the other way.
         batch: candidates per vmapped call (static shape).
         min_score: verification threshold on the refined match score.
         inlier_distance: a scan point within this distance (m) of the submap after alignment is
@@ -67,29 +73,42 @@ class LoopConfig:
     submap_half: int = 6
     every: int = 2
     per_query: int = 2
+    spread: int = 0
+    max_turn: float = float(np.pi)
     batch: int = 16
     min_score: float = 0.55
     inlier_distance: float = 0.1
 
 
 def loop_candidates(
-    estimates: np.ndarray, queries: np.ndarray, config: LoopConfig
+    estimates: np.ndarray, queries: np.ndarray, config: LoopConfig, exclude=None
 ) -> list[tuple[int, int]]:
-    """Host side: (query, candidate) keyframe pairs, candidate older and within ``radius``."""
+    """Host side: (query, candidate) keyframe pairs, candidate older and within ``radius``
+    (and within ``max_turn`` of the query's heading); pairs in the set ``exclude`` are passed
+    over for the next nearest."""
     out = []
+    gap = max(config.submap_half, config.spread)
     for q in queries:
         q = int(q)
         if q % config.every or q < config.min_separation:
             continue
-        old = estimates[: q - config.min_separation, :2]
-        d = np.hypot(*(old - estimates[q, :2]).T)
-        near = np.flatnonzero(d < config.radius)
+        old = estimates[: q - config.min_separation]
+        d = np.hypot(*(old[:, :2] - estimates[q, :2]).T)
+        ok = d < config.radius
+        if config.max_turn < np.pi:
+            turn = np.angle(np.exp(1j * (old[:, 2] - estimates[q, 2])))
+            ok &= np.abs(turn) <= config.max_turn
+        near = np.flatnonzero(ok)
         if near.size == 0:
             continue
-        chosen = []
+        chosen, tried = [], []
         for j in near[np.argsort(d[near])]:  # nearest first, spread along the old path
-            if all(abs(int(j) - c) > config.submap_half for c in chosen):
-                chosen.append(int(j))
+            j = int(j)
+            if all(abs(j - c) > gap for c in chosen + tried):
+                if exclude is not None and (q, j) in exclude:
+                    tried.append(j)  # matched before: keeps the new ones away from it
+                    continue
+                chosen.append(j)
             if len(chosen) >= config.per_query:
                 break
         out.extend((q, c) for c in chosen)

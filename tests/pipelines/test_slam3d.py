@@ -78,8 +78,11 @@ def test_heightmap_occupancy_of_a_box():
 
 @pytest.fixture(scope="module")
 def drive():
-    # 10 Hz at 10 m/s, a 32-ring sensor with 256 azimuths: 268 scans
-    return street_sequence(0, route=ROUTE, street=STREETS, lidar=Lidar3DConfig(azimuths=256))
+    # 7.5 Hz at up to 10 m/s, a 32-ring sensor with 256 azimuths: 201 scans (10 Hz gives 268
+    # scans and the same verdicts; 5 Hz gave 8 loops, below the floor of 10)
+    return street_sequence(
+        0, route=ROUTE, street=STREETS, lidar=Lidar3DConfig(azimuths=256), rate=7.5
+    )
 
 
 def _kiss(seq):
@@ -107,7 +110,7 @@ def test_odometry_no_worse_than_kiss_icp_and_loops_better_than_both(drive):
         seq.mask,
         seq.timestamps,
         # one Scan Context and one nearest candidate per query (the default tries two of each):
-        # half the verification time; measured 12 of 37 accepted, all right
+        # half the verification time; measured 11 of 40 accepted, all right
         Slam3DConfig(loops="both", sc_candidates=1, search_candidates=1),
         reference=seq.poses,
     )
@@ -121,8 +124,8 @@ def test_odometry_no_worse_than_kiss_icp_and_loops_better_than_both(drive):
     assert m["loop_precision"] >= 0.95
     assert m["ate_m"] < 0.9 * min(
         m["frontend_ate_m"], k_ate
-    )  # measured: 0.015 m, 0.84 of ours (0.018 m), 0.12 of KISS-ICP's (0.125 m)
-    # measured 0.081 % against 0.084 % (ours) and 0.585 % (KISS-ICP)
+    )  # measured: 0.011 m, 0.71 of ours (0.015 m), 0.09 of KISS-ICP's (0.115 m)
+    # measured 0.067 % against 0.079 % (ours) and 0.564 % (KISS-ICP)
     assert m["drift_translation_pct"] < min(m["frontend_drift_translation_pct"], k_drift)
     # every scan gets a pose, keyframes are a subset, the map covers the route
     assert res.poses.shape == (len(seq.poses), 4, 4)
