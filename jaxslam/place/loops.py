@@ -411,6 +411,7 @@ def detect_loops(
             q, m, v, n_pairs = sres.query, sres.match, sres.verification, sres.pairs_evaluated
             accepted = v.score >= scfg.loop.min_score
         info.update(search_radius_m=scfg.loop.radius, pairs_evaluated=n_pairs,
+                    search_max_turn_deg=float(np.degrees(scfg.loop.max_turn)),
                     detection_time_s=time.perf_counter() - td)  # fmt: skip
         rel = np.where(accepted[:, None], v.relative, np.nan)
         metrics = E.accepted_loop_metrics(q, m, accepted, poses, o.gt_dist, o.exclude_recent)

@@ -175,8 +175,9 @@ def test_nll_gradient_matches_finite_differences(tune_sims):
 
 
 def test_tuning_recovers_true_noise(tune_sims):
-    """Start with q and s wrong by a factor of 3; L-BFGS on the innovation NLL recovers them."""
-    res = tune_noise(tune_sims, np.asarray(SC.q) * 3, np.asarray(SC.s) * 3, TUNE_SC, steps=25)
+    """Start with q and s wrong by a factor of 3; L-BFGS on the innovation NLL recovers them
+    (measured: the loss settles by step 19; q / truth 1.07 and 0.97 after 20 steps as after 25)."""
+    res = tune_noise(tune_sims, np.asarray(SC.q) * 3, np.asarray(SC.s) * 3, TUNE_SC, steps=20)
     np.testing.assert_allclose(res.q, SC.q, rtol=0.1)
     np.testing.assert_allclose(res.s, SC.s, rtol=0.1)
     assert res.loss[-1] < res.loss[0]

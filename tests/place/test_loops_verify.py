@@ -236,6 +236,7 @@ def test_loops_search_cli(tmp_path, data_file):
     rows, summ = _read(out)
     poses = read_carmen(path, max_scans=150).poses
     assert summ["verified"] is True and summ["method"] == "search"
+    assert summ["search_max_turn_deg"] == pytest.approx(120.0)  # the search's heading limit
     assert summ["queries_with_revisit"] == E.revisit_mask(poses, 3.0, 50).sum()
     acc, right = _check_rows(rows, summ, poses, 3.0)
     assert np.all(
