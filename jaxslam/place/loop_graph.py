@@ -42,7 +42,7 @@ import numpy as np
 from jaxslam.errors import ConfigError
 from jaxslam.geometry import between_poses, compose_poses
 from jaxslam.place import verify as V
-from jaxslam.place.windowed import loop_candidates, match_pairs
+from jaxslam.place.windowed import _wrap, loop_candidates, match_pairs
 
 __all__ = [
     "GraphCheckConfig",
@@ -53,10 +53,6 @@ __all__ = [
     "IncrementalConfig",
     "incremental_search",
 ]
-
-
-def _wrap(t):
-    return np.arctan2(np.sin(t), np.cos(t))
 
 
 @dataclass(frozen=True)
@@ -217,13 +213,14 @@ class IncrementalConfig:
             estimate's relative pose of its two scans within this distance (m): once a pass of
             loops has corrected the estimate, the right matches agree with it to decimetres
             (measured on the Intel prefix of 200 scans: median 0.07 m, p90 0.5 m) and a match
-            slid along a corridor does not (2.7 m). With the odometry's turn retry, Intel
-            with 1.5 / 1.25 / 1.0 m: 242 / 246, 235 / 236, 233 / 234 right (1.0 m: ACES 42 / 42,
+            slid along a corridor does not (2.7 m). With the odometry's turn retry (before
+            the search's heading limit), Intel with 1.5 / 1.25 / 1.0 m: 242 / 246, 235 / 236, 233 / 234 right (1.0 m: ACES 42 / 42,
             CSAIL 14 / 14).
         repass_next: in those passes a query whose nearest candidates were all matched
             before takes the next nearest ones (:func:`loop_candidates`' ``exclude``) instead of
-            none. Off: measured on the whole corrected Intel log (float64), 269 right of 273
-            accepted (precision 0.985, F1 0.54) against 233 / 234: more right loops, and three
+            none. Off: measured on the whole corrected Intel log (float64, before the search's
+            heading limit), 269 right of 273 accepted (precision 0.985, F1 0.54) against
+            233 / 234: more right loops, and three
             wrong ones from a room the estimate had not yet placed.
         accept_distance: an accepted loop's registered pose puts the two scans at most this far
             apart (m). The graph takes every kept loop within the registration's

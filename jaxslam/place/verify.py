@@ -49,7 +49,7 @@ import numpy as np
 
 from jaxslam.errors import ConfigError
 from jaxslam.geometry import between_poses, compose_poses
-from jaxslam.place.windowed import LoopConfig, loop_candidates, match_pairs
+from jaxslam.place.windowed import LoopConfig, _wrap, loop_candidates, match_pairs
 from jaxslam.registration.correlative import (
     CorrelativeConfig,
     CorrelativeParams,
@@ -75,10 +75,6 @@ __all__ = [
 # ``compose`` / ``between``: the host SE(2) operations of jaxslam.geometry, under short names
 compose = compose_poses
 between = between_poses
-
-
-def _wrap(t):
-    return np.arctan2(np.sin(t), np.cos(t))
 
 
 @dataclass(frozen=True)

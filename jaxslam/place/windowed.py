@@ -34,6 +34,11 @@ __all__ = [
 ]  # fmt: skip
 
 
+def _wrap(t):
+    """Angles wrapped to (-pi, pi] (NumPy, host side)."""
+    return np.arctan2(np.sin(t), np.cos(t))
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Static loop-closure configuration.
@@ -96,8 +101,7 @@ def loop_candidates(
         d = np.hypot(*(old[:, :2] - estimates[q, :2]).T)
         ok = d < config.radius
         if config.max_turn < np.pi:
-            turn = np.angle(np.exp(1j * (old[:, 2] - estimates[q, 2])))
-            ok &= np.abs(turn) <= config.max_turn
+            ok &= np.abs(_wrap(old[:, 2] - estimates[q, 2])) <= config.max_turn
         near = np.flatnonzero(ok)
         if near.size == 0:
             continue

@@ -242,8 +242,9 @@ def test_loops_search_cli(tmp_path, data_file):
     assert np.all(
         np.array([int(r["match"]) for r in rows]) < np.array([int(r["query"]) for r in rows]) - 50
     )
-    # measured: 99 queries had a candidate, 34 accepted, all right (56 queries have a revisit:
-    # recall 0.61, F1 0.76; before the graph-corrected estimate and the Scan Context seeds, 2)
+    # measured: 99 queries had a candidate, 43 accepted, all right (56 queries have a revisit:
+    # recall 0.77, F1 0.87; without the heading limit 34, F1 0.76; before the graph-corrected
+    # estimate and the Scan Context seeds, 2)
     assert summ["precision"] == 1.0 and right.sum() >= 20
 
 

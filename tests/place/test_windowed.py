@@ -11,7 +11,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxslam.place import scancontext as sc
-from jaxslam.place.windowed import DescriptorLoopConfig, descriptor_candidates
+from jaxslam.place.windowed import (
+    DescriptorLoopConfig,
+    LoopConfig,
+    descriptor_candidates,
+    loop_candidates,
+)
 
 
 def _scan(world, pose, max_range=15.0):
@@ -53,8 +58,6 @@ def test_loop_candidates_nearest_turn_spread_and_exclusion():
     """Windowed candidates by hand: a query at the origin heading +x, older scans on two passes
     by it (one heading +x, one heading -x); nearest first, ``max_turn`` drops the other way,
     ``spread`` keeps the picks apart, ``exclude`` passes over pairs tried before."""
-    from jaxslam.place.windowed import LoopConfig, loop_candidates
-
     # scans 0..9: a pass heading -x at y = 0.5 (x from 4.5 down to 0); 10..19: heading +x at
     # y = 1.0 (x from -2.0 up to 2.5); then 40 scans far away; the query is scan 60
     xs = np.linspace(4.5, 0.0, 10)
