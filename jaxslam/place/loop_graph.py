@@ -22,9 +22,9 @@ before are matched, merged into the rows (a kept row stays) and checked with the
 estimate: a revisit whose window missed the drifting estimate of the first pass is found once
 later loops have corrected it; a loop of these passes must also agree with the corrected
 estimate (``repass_innovation``). Measured on the whole corrected logs in float64 with the
-laser odometry's turn retry (:class:`jaxslam.place.verify.OdometryConfig`) and candidates
-facing within 120 degrees of the query (:class:`jaxslam.place.verify.SearchConfig`), right /
-accepted loops Intel 251 / 253, ACES 43 / 43, CSAIL 16 / 16. The
+laser odometry's turn retry (:class:`jaxslam.place.verify.OdometryConfig`), five-scan submaps
+and the fitness over what each side could see (:class:`jaxslam.place.verify.SearchConfig`),
+right / accepted loops Intel 322 / 322, ACES 52 / 52, CSAIL 21 / 21. The
 accepted loops are those the final :func:`graph_check` keeps. This is the loop stage of the 2D
 SLAM pipeline (:mod:`jaxslam.pipelines.slam`) with scans as keyframes and the laser odometry as
 the front end.

@@ -412,6 +412,8 @@ def detect_loops(
             accepted = v.score >= scfg.loop.min_score
         info.update(search_radius_m=scfg.loop.radius, pairs_evaluated=n_pairs,
                     search_max_turn_deg=float(np.degrees(scfg.loop.max_turn)),
+                    search_submap_scans=2 * scfg.loop.submap_half + 1,
+                    search_visible_fitness=scfg.loop.visible_fitness,
                     detection_time_s=time.perf_counter() - td)  # fmt: skip
         rel = np.where(accepted[:, None], v.relative, np.nan)
         metrics = E.accepted_loop_metrics(q, m, accepted, poses, o.gt_dist, o.exclude_recent)

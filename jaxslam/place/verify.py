@@ -5,14 +5,18 @@ when four tests pass:
 
 1. **registration**: the query scan is matched by the correlative matcher
    (:func:`jaxslam.place.windowed.match_pairs`, the SLAM loop stage's code) against the
-   candidate's scan (``submap_half`` neighbours around it, placed by laser odometry), from the
-   candidate's prior (Scan Context's yaw and zero translation, or the odometry estimate for the
-   search); the window is wide because the prior carries no translation for the descriptors;
-2. **fitness and RMSE**: the inlier fraction (the smaller of: query points within
-   ``inlier_distance`` of the submap after alignment, submap points within it of the query) is
-   at least ``min_fitness``, the query inliers' RMS distance at most ``max_rmse`` and the match
-   score at least ``min_score`` (fitness and RMSE as Open3D's ``evaluate_registration``, made
-   two-sided: a scan that sees part of a place fits inside a look-alike);
+   candidate's submap (the candidate scan and ``submap_half`` neighbours on each side, placed by
+   laser odometry), from the candidate's prior (Scan Context's yaw and zero translation, or the
+   odometry estimate for the search); the window is wide because the prior carries no
+   translation for the descriptors;
+2. **fitness, RMSE and slide**: the inlier fraction (the smaller of: query points within
+   ``inlier_distance`` of the submap after alignment, submap points within it of the query;
+   with ``loop.visible_fitness`` each counted over the points the other side could see) is at
+   least ``min_fitness``, the query inliers' RMS distance at most ``max_rmse``, the match score
+   at least ``min_score`` (fitness and RMSE as Open3D's ``evaluate_registration``, made
+   two-sided: a scan that sees part of a place fits inside a look-alike), and the match does
+   not slide: shifted by 0.5 or 1 m in any direction it scores at most ``max_slide`` times
+   its own score (a scan fits a corridor anywhere along its axis);
 3. **pairwise consistency**: a registered loop ``L_k`` (pose of query ``q_k`` in the frame of
    ``m_k``) is kept only when another registered loop ``L_l`` of a nearby query
    (``0 < |q_k - q_l| <= consistency_window``, ``|m_k - m_l| <= consistency_window``) predicts it:
@@ -86,6 +90,8 @@ class VerifyConfig:
         sigma, gain: the likelihood field's blur (m) and squashing (a high gain: see
             :class:`OdometryConfig`).
         min_score, min_fitness, max_rmse: acceptance thresholds of test 2.
+        max_slide: test 2's bound on :class:`jaxslam.place.windowed.PairMatches`' ``slide``
+            (the best score 0.5 or 1 m away over the match's own).
         max_distance: test 2 also bounds the registered pose's distance between the two scans
             (m): a loop is a revisit within a few metres, and a match whose registered pose
             puts the scans farther apart is not one, however well it fits.
@@ -115,7 +121,7 @@ class VerifyConfig:
     sigma: float = 0.05
     gain: float = 3.0
     min_score: float = 0.4
-    min_fitness: float = 0.45
+    min_fitness: float = 0.55
     max_rmse: float = 0.06
     consistency_window: int = 10
     consistency_translation: float = 0.5
@@ -123,6 +129,7 @@ class VerifyConfig:
     short_loop: int = 120
     short_loop_rotation: float = math.radians(60.0)
     max_distance: float = 2.5
+    max_slide: float = 0.95
 
     def __post_init__(self):
         if not (0 <= self.min_fitness <= 1) or self.max_rmse <= 0:
@@ -131,8 +138,8 @@ class VerifyConfig:
             raise ConfigError("consistency_window must be >= 0 (0 disables the consistency test)")
         if self.consistency_translation <= 0 or self.consistency_rotation <= 0:
             raise ConfigError("consistency bounds must be > 0")
-        if self.max_distance <= 0:
-            raise ConfigError("max_distance must be > 0")
+        if self.max_distance <= 0 or self.max_slide <= 0:
+            raise ConfigError("max_distance and max_slide must be > 0")
 
 
 class Verification(NamedTuple):
@@ -373,6 +380,7 @@ def _registered(res, config: VerifyConfig) -> np.ndarray:
         & (fitness >= config.min_fitness)
         & (res.rmse <= config.max_rmse)
         & (np.hypot(res.relative[:, 0], res.relative[:, 1]) <= config.max_distance)
+        & (res.slide <= config.max_slide)
     )
 
 
@@ -395,11 +403,16 @@ class SearchConfig:
         loop: the SLAM loop stage's configuration with scans as keyframes: ``radius`` around the
             query's odometry estimate, ``min_separation`` = the recent scans a query may not
             match, ``every``, ``per_query``, the matcher window around the odometry estimate;
-            ``max_turn`` 120 degrees: a 180-degree scanner passing a place the other way sees
-            its other half. Measured on the whole corrected logs (float64, the CLI's options),
-            right / accepted with pi (no limit) / 120 / 100 degrees: Intel 233 / 234,
-            251 / 253 (F1 0.49 -> 0.52), 249 / 252 (precision 0.988); ACES 42 / 42, 43 / 43,
-            45 / 45; CSAIL 14 / 14, 16 / 16, 16 / 16.
+            the submap of a candidate is 5 scans (``submap_half`` 2) and the fitness counts
+            what each side could see (``visible_fitness``): on these 180-degree scanners a
+            scan passing the other way sees the place's other half, which the older pass's
+            scans before the candidate saw. Measured on the whole corrected logs (float64, the
+            CLI's options, the verification's ``min_fitness`` 0.55 and ``max_slide`` 0.95),
+            right / accepted (F1): Intel 322 / 322 (0.62), ACES 52 / 52 (0.77), CSAIL 21 / 21
+            (0.40); with one-scan submaps and the plain fitness (``min_fitness`` 0.45, no
+            slide test), candidates facing within 120 degrees of the query: 251 / 253 (0.52),
+            43 / 43 (0.68), 16 / 16 (0.32); five-scan submaps with ``min_fitness`` 0.45 and no
+            slide test: Intel 311 / 322 (precision 0.966; benchmarks/NOTES.md).
         verify: thresholds and consistency of the verification (its ``loop`` is not used: the
             search's match is the registration).
     """
@@ -417,12 +430,12 @@ class SearchConfig:
             ),
             radius=5.0,
             min_separation=50,
-            submap_half=0,
+            submap_half=2,
             every=1,
             per_query=2,
-            max_turn=math.radians(120.0),
             batch=16,
             inlier_distance=0.1,
+            visible_fitness=True,
         )
     )
     verify: VerifyConfig = field(default_factory=VerifyConfig)

@@ -25,10 +25,11 @@ from jaxslam.registration.correlative import (
     CorrelativeParams,
     correlative_match,
     likelihood_grid,
+    match_score,
 )
 
 __all__ = [
-    "LoopConfig", "PairMatches", "loop_candidates", "match_pairs", "match_candidates",
+    "LoopConfig", "PairMatches", "loop_candidates", "match_pairs", "match_candidates", "seen_by",
     "DescriptorLoopConfig", "descriptor_candidates", "match_descriptor_candidates",
     "keyframe_descriptors",
 ]  # fmt: skip
@@ -60,6 +61,12 @@ class LoopConfig:
         min_score: verification threshold on the refined match score.
         inlier_distance: a scan point within this distance (m) of the submap after alignment is
             an inlier (the fitness and RMSE of :func:`match_pairs`).
+        visible_fitness: count the fitness of :func:`match_pairs` over the points the other
+            side could see (:func:`seen_by`): a query point counts when some scan of the
+            submap had a return near its bearing at or beyond its range, and a submap point
+            when the aligned query had. A submap of several scans shows more of a place than
+            one 180-degree scan sees, and a scan passing the other way sees a place's other
+            half: over all points both fitnesses are low for a right match.
     """
 
     matcher: CorrelativeConfig = field(
@@ -83,6 +90,41 @@ class LoopConfig:
     batch: int = 16
     min_score: float = 0.55
     inlier_distance: float = 0.1
+    visible_fitness: bool = False
+
+
+# a point is seen by a scan that has a return within this bearing (rad) of it and not nearer than
+# this (m) short of it: the beams are 0.25-1 degree apart, a wall's thickness in a submap of a few
+# scans placed by odometry is a few centimetres
+_SEEN_BEARING = float(np.radians(1.5))
+_SEEN_DEPTH = 0.2
+
+
+def seen_by(frame_pts, scan_pts, scan_mask):
+    """(M,) bool: which of ``frame_pts`` (M, 2), in a scan's laser frame, the scan could see.
+
+    A point is seen when the scan (``scan_pts`` (N, 2) returns in its laser frame, ``scan_mask``
+    (N,)) has a return within 1.5 degrees of its bearing whose range is at least the point's
+    less 0.2 m: the point lies in front of, or on, what that beam hit. Points behind a return
+    (occluded), outside the scan's field of view, or in a gap of the scan are not seen.
+    """
+    b = jnp.arctan2(frame_pts[:, 1], frame_pts[:, 0])
+    rho = jnp.hypot(frame_pts[:, 0], frame_pts[:, 1])
+    th = jnp.arctan2(scan_pts[:, 1], scan_pts[:, 0])
+    r = jnp.hypot(scan_pts[:, 0], scan_pts[:, 1])
+    d = jnp.abs(jnp.remainder(b[:, None] - th[None, :] + jnp.pi, 2 * jnp.pi) - jnp.pi)
+    d = jnp.where(scan_mask[None, :], d, jnp.inf)
+    k = jnp.argmin(d, 1)
+    return (jnp.take_along_axis(d, k[:, None], 1)[:, 0] < _SEEN_BEARING) & (
+        rho <= r[k] + _SEEN_DEPTH
+    )
+
+
+def _to_frame(pose, pts):
+    """World points (..., 2) into the frame of ``pose`` (3,) (JAX)."""
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    d = pts - pose[:2]
+    return jnp.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1)
 
 
 def loop_candidates(
@@ -120,8 +162,10 @@ def loop_candidates(
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _match_batch(sub_pts, sub_mask, centers, pts, mask, priors, params, config: LoopConfig):
-    def one(sp, sm, c, p, m, pr):
+def _match_batch(
+    sub_pts, sub_mask, sub_poses, centers, pts, mask, priors, params, config: LoopConfig
+):
+    def one(sp, sm, spose, c, p, m, pr):
         grid = likelihood_grid(sp, sm, c, params, config.matcher)
         res = correlative_match(grid, p, m, pr, params, config.matcher)
         # fitness / inlier RMSE as Open3D's evaluate_registration: nearest submap point of every
@@ -131,17 +175,38 @@ def _match_batch(sub_pts, sub_mask, centers, pts, mask, priors, params, config: 
         D2 = jnp.sum((w[:, None, :] - sp[None, :, :]) ** 2, -1)
         d2 = jnp.min(jnp.where(sm[None, :], D2, jnp.inf), 1)
         tau2 = config.inlier_distance**2
-        inl = m & (d2 < tau2)
+        q_pts, s_pts = m, sm
+        if config.visible_fitness:
+            S = spose.shape[0]
+            blocks = sp.reshape(S, -1, 2)
+            bmask = sm.reshape(S, -1)
+
+            def seen_q(pose_k, blk, bm):  # query points scan k of the submap could see
+                return seen_by(_to_frame(pose_k, w), _to_frame(pose_k, blk), bm)
+
+            q_pts = m & jnp.any(jax.vmap(seen_q)(spose, blocks, bmask), 0)
+            s_pts = sm & seen_by(_to_frame(res.pose, sp), p, m)
+        inl = q_pts & (d2 < tau2)
         n_in = jnp.sum(inl)
-        fitness = n_in / jnp.maximum(jnp.sum(m), 1)
+        fitness = n_in / jnp.maximum(jnp.sum(q_pts), 1)
         rmse = jnp.sqrt(jnp.sum(jnp.where(inl, d2, 0.0)) / jnp.maximum(n_in, 1))
         # the other way: submap points explained by the aligned scan (a scan that sees only part
         # of a place fits inside a look-alike, the look-alike's other walls do not fit the scan)
         d2r = jnp.min(jnp.where(m[:, None], D2, jnp.inf), 0)
-        back = jnp.sum(sm & (d2r < tau2)) / jnp.maximum(jnp.sum(sm), 1)
-        return res.pose, res.score, fitness, rmse, back
+        back = jnp.sum(s_pts & (d2r < tau2)) / jnp.maximum(jnp.sum(s_pts), 1)
+        overlap = jnp.sum(q_pts) / jnp.maximum(jnp.sum(m), 1)
+        # the best score of the match shifted by 0.5 m or 1 m in any of 32 directions, over the
+        # match's: near 1 along a corridor, where the scan fits anywhere along the axis
+        a = jnp.arange(32) * (2 * jnp.pi / 32)
+        u = jnp.stack([jnp.cos(a), jnp.sin(a)], -1).astype(p.dtype)
+        shifts = jnp.concatenate([0.5 * u, 1.0 * u])
+        shifted = jax.vmap(
+            lambda d: match_score(grid, p, m, res.pose.at[:2].add(d), config.matcher)
+        )(shifts)
+        slide = jnp.max(shifted) / jnp.maximum(res.score, 1e-9)
+        return res.pose, res.score, fitness, rmse, back, overlap, slide
 
-    return jax.vmap(one)(sub_pts, sub_mask, centers, pts, mask, priors)
+    return jax.vmap(one)(sub_pts, sub_mask, sub_poses, centers, pts, mask, priors)
 
 
 def _place(pose, pts):
@@ -160,6 +225,11 @@ class PairMatches(NamedTuple):
         rmse: (P,) RMS distance of those inliers, metres.
         fitness_back: (P,) fraction of the submap's valid points within ``inlier_distance`` of the
             aligned scan.
+        overlap: (P,) fraction of the query's valid points over which ``fitness`` is counted (1
+            unless ``visible_fitness``).
+        slide: (P,) the best match score of the pose shifted by 0.5 or 1 m (32 directions)
+            over the match's own: near 1 when the scan fits equally well slid along a
+            corridor.
     """
 
     relative: np.ndarray
@@ -167,6 +237,8 @@ class PairMatches(NamedTuple):
     fitness: np.ndarray
     rmse: np.ndarray
     fitness_back: np.ndarray
+    overlap: np.ndarray
+    slide: np.ndarray
 
 
 def match_pairs(
@@ -189,7 +261,7 @@ def match_pairs(
     dt = np.dtype(params.sigma.dtype)
     if P == 0:
         e = np.zeros((0,), dt)
-        return PairMatches(np.zeros((0, 3), dt), e, e, e, e)
+        return PairMatches(np.zeros((0, 3), dt), e, e, e, e, e, e)
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     zero = jnp.zeros((), params.sigma.dtype)
     params = params._replace(prior_translation=zero, prior_rotation=zero)
@@ -201,8 +273,12 @@ def match_pairs(
     B = config.batch
     # the kernel depends on the matcher and the inlier distance only: one compilation serves every
     # LoopConfig that shares them (the candidate selection fields do not reach it)
-    kernel = LoopConfig(matcher=config.matcher, inlier_distance=config.inlier_distance)
-    out = [[], [], [], [], []]
+    kernel = LoopConfig(
+        matcher=config.matcher,
+        inlier_distance=config.inlier_distance,
+        visible_fitness=config.visible_fitness,
+    )
+    out = [[], [], [], [], [], [], []]
     for a in range(0, P, B):
         chunk = pairs[a : a + B]
         pri = priors[a : a + B]
@@ -211,16 +287,19 @@ def match_pairs(
         pri = np.concatenate([pri, np.repeat(pri[-1:], B - n, 0)])
         sp = np.zeros((B, (2 * h + 1) * N, 2), dt)
         sm = np.zeros((B, (2 * h + 1) * N), bool)
+        spose = np.zeros((B, 2 * h + 1, 3), dt)
         for b, (_, c) in enumerate(chunk):
             for k, j in enumerate(range(c - h, c + h + 1)):
                 if 0 <= j < K:
                     sp[b, k * N : (k + 1) * N] = _place(estimates[j], key_points[j])
                     sm[b, k * N : (k + 1) * N] = key_mask[j]
+                    spose[b, k] = estimates[j]
         q, c = chunk[:, 0], chunk[:, 1]
         world_prior = np.stack([_compose(estimates[ci], p) for ci, p in zip(c, pri, strict=True)])
         res = _match_batch(
             jnp.asarray(sp),
             jnp.asarray(sm),
+            jnp.asarray(spose),
             jnp.asarray(estimates[c, :2], dt),
             jnp.asarray(key_points[q], dt),
             jnp.asarray(key_mask[q]),
@@ -230,8 +309,9 @@ def match_pairs(
         )
         pose = np.asarray(res[0], float)[:n]
         out[0].append(between_poses(estimates[c[:n]], pose))
-        for k in range(1, 5):
+        for k in range(1, 7):
             out[k].append(np.asarray(res[k], float)[:n])
+
     return PairMatches(*(np.concatenate(v) for v in out))
 
 

@@ -165,12 +165,22 @@ def test_registration_against_reference_and_wrong_candidate(aces):
     assert d[100, 10] > 15.0
     gt = V.between(g[m], g[q])
     priors = np.c_[np.zeros((4, 2)), gt[:, 2] + np.radians([4.0, -4.0, 3.0, 0.0])]
-    ver = V.verify_loops(q, m, priors, pts, mask, g)  # odometry = reference: test 3 off below
+    # the fitness over what each side could see (the search's registration): a scan 1 m
+    # ahead does not see the part of the place behind it that the other saw
+    base = V.VerifyConfig()
+    cfg = replace(base, loop=replace(base.loop, visible_fitness=True))
+    ver = V.verify_loops(q, m, priors, pts, mask, g, cfg)  # odometry = reference: test 3 off below
     # within 10 cm and 1 degree of the reference (itself a SLAM solution, good to a few cm)
     np.testing.assert_allclose(ver.relative[:3, :2], gt[:3, :2], atol=0.1)
     np.testing.assert_allclose(ver.relative[:3, 2], gt[:3, 2], atol=np.radians(1.0))
-    assert ver.registered[:3].all() and (ver.fitness[:3] > ver.fitness[3] + 0.3).all()
-    assert not ver.registered[3] and ver.fitness[3] < 0.5
+    assert ver.registered[:3].all() and (ver.fitness[:3] > ver.fitness[3] + 0.5).all()
+    assert not ver.registered[3] and ver.fitness[3] < 0.35
+    # over all points the same registration (the default for one-scan candidates) counts
+    # the scans' unshared halves against them: 71 -> 70 falls below min_fitness (measured
+    # 0.48 against 0.82)
+    plain = V.verify_loops(q, m, priors, pts, mask, g)
+    np.testing.assert_allclose(plain.relative, ver.relative)
+    assert plain.fitness[0] < base.min_fitness <= ver.fitness[0] and not plain.registered[0]
 
 
 def test_laser_odometry_finds_a_turn_past_its_window(data_file):
@@ -236,15 +246,18 @@ def test_loops_search_cli(tmp_path, data_file):
     rows, summ = _read(out)
     poses = read_carmen(path, max_scans=150).poses
     assert summ["verified"] is True and summ["method"] == "search"
-    assert summ["search_max_turn_deg"] == pytest.approx(120.0)  # the search's heading limit
+    # candidates of any heading, each against a 5-scan submap, fitness over what each side saw
+    assert summ["search_max_turn_deg"] == pytest.approx(180.0)
+    assert summ["search_submap_scans"] == 5 and summ["search_visible_fitness"] is True
     assert summ["queries_with_revisit"] == E.revisit_mask(poses, 3.0, 50).sum()
     acc, right = _check_rows(rows, summ, poses, 3.0)
     assert np.all(
         np.array([int(r["match"]) for r in rows]) < np.array([int(r["query"]) for r in rows]) - 50
     )
-    # measured: 99 queries had a candidate, 43 accepted, all right (56 queries have a revisit:
-    # recall 0.77, F1 0.87; without the heading limit 34, F1 0.76; before the graph-corrected
-    # estimate and the Scan Context seeds, 2)
+    # measured: 99 queries had a candidate, 33 accepted, all right (56 queries have a revisit:
+    # recall 0.59, F1 0.74; with one-scan submaps, the plain fitness and candidates facing
+    # within 120 degrees, 43, F1 0.87, where the whole log gives 251 / 253 against 322 / 322;
+    # before the graph-corrected estimate and the Scan Context seeds, 2)
     assert summ["precision"] == 1.0 and right.sum() >= 20
 
 
@@ -271,10 +284,10 @@ def prefix_log(data_file):
 def test_accepted_loop_precision(prefix_log, name, scans, method, min_right):
     """Precision of the accepted (registered, pairwise-consistent, graph-checked) loops on an
     Intel prefix (the search) and the whole ACES log (Scan Context, verified), with a floor on
-    the right ones (accepting nothing fails). Measured here: Intel 200 scans passes in 57 s;
-    whole logs (README, float64, 3 repasses): search 233 of 234 right on Intel, 42 of 42 on
-    ACES, 14 of 14 on CSAIL; verified Scan Context 49 / 8 / 8, all right. The registered
-    candidates alone: 0.33-0.74.
+    the right ones (accepting nothing fails). Measured here: Intel 200 scans 87 of 87 right,
+    ACES 13 of 13; whole logs (README, float64, 3 repasses): search 322 of 322 right on Intel,
+    52 of 52 on ACES, 21 of 21 on CSAIL; verified Scan Context 45 / 13 / 8, all right. The
+    registered candidates alone: 0.33-0.74.
     ACES and CSAIL have their revisits after scan 300, so no shorter prefix tests them."""
     from jaxslam.place import loops as LP
 

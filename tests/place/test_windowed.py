@@ -84,3 +84,101 @@ def test_loop_candidates_nearest_turn_spread_and_exclusion():
     assert again == [(q, int(order[2])), (q, int(order[3]))]
     # nothing within the radius: no pair
     assert loop_candidates(est, [q], replace(base, radius=0.1)) == []
+
+
+def _cast(walls, pose, beams=181, max_range=20.0):
+    """A 180-degree scan of wall segments ``walls`` (W, 2, 2) from ``pose``: (beams, 2) returns in
+    the laser frame and their mask (no return within ``max_range``: masked)."""
+    a = pose[2] + np.linspace(-np.pi / 2, np.pi / 2, beams)
+    d = np.stack([np.cos(a), np.sin(a)], -1)  # (B, 2)
+    p, q = walls[:, 0], walls[:, 1]
+    e = q - p
+    o = p - pose[:2]  # ray o + t d meets p + s e
+    den = d[:, None, 0] * e[None, :, 1] - d[:, None, 1] * e[None, :, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):  # parallel: no hit
+        t = (o[None, :, 0] * e[None, :, 1] - o[None, :, 1] * e[None, :, 0]) / den
+        s = (o[None, :, 0] * d[:, None, 1] - o[None, :, 1] * d[:, None, 0]) / den
+    t = np.where((np.abs(den) > 1e-12) & (t > 0) & (s >= 0) & (s <= 1), t, np.inf).min(1)
+    hit = t < max_range
+    local = np.where(
+        hit[:, None], t[:, None] * np.stack([np.cos(a - pose[2]), np.sin(a - pose[2])], -1), 0.0
+    )
+    return local, hit
+
+
+def _corridor(features: bool):
+    """A corridor 2 m wide from x = 0 to 60, closed at both ends; with ``features``, recesses
+    and pillars at irregular places along both walls."""
+    walls = [[[0, -1], [60, -1]], [[0, 1], [60, 1]], [[0, -1], [0, 1]], [[60, -1], [60, 1]]]
+    if features:
+        for x0, w, side, depth in [(3.0, 0.8, 1, 0.4), (4.2, 0.3, 1, 0.5), (4.6, 0.5, -1, 0.4), (5.5, 0.7, 1, 0.4),
+                                   (5.9, 0.4, -1, 0.5),
+                                   (7.5, 0.5, -1, 0.3), (10.2, 1.2, 1, -0.3),
+                                   (13.0, 0.4, -1, -0.4), (16.5, 0.9, 1, 0.5), (21.0, 0.6, -1, 0.3)]:  # fmt: skip
+            y, y2 = side * 1.0, side * (1.0 - depth)
+            walls += [[[x0, y], [x0, y2]], [[x0, y2], [x0 + w, y2]], [[x0 + w, y2], [x0 + w, y]]]
+    return np.asarray(walls, float)
+
+
+def test_seen_by_by_hand():
+    """A wall at x = 5 (y from -3 to 3) seen from the origin heading +x: points in front of it
+    and on it are seen; behind it, behind the sensor, and at bearings with no return are not."""
+    from jaxslam.place.windowed import seen_by
+
+    pts, m = _cast(np.array([[[5.0, -3.0], [5.0, 3.0]]]), np.zeros(3))
+    probe = np.array([[3.0, 0.0], [5.1, 1.0], [7.0, 0.0], [-2.0, 0.0], [2.0, 6.0], [4.0, -2.0]])
+    seen = np.asarray(seen_by(jnp.asarray(probe), jnp.asarray(pts), jnp.asarray(m)))
+    assert seen.tolist() == [True, True, False, False, False, True]
+
+
+def test_visible_fitness_and_slide_of_a_reverse_pass():
+    """A query passing the other way (heading -x at x = 6.5) against the submap of an old pass
+    heading +x (scans at x = 4..8): over all points neither side explains the other, over what
+    the other side could see both do (``visible_fitness``); the match is right, and it does not
+    slide. The same query 1 m along a bare corridor fits as well slid (``slide`` near 1)."""
+    from jaxslam.place.verify import VerifyConfig, _registered
+    from jaxslam.place.windowed import match_pairs
+    from jaxslam.registration.correlative import CorrelativeConfig, CorrelativeParams
+
+    def scans(walls, poses):
+        out = [_cast(walls, p, beams=361) for p in poses]
+        return np.stack([p for p, _ in out]), np.stack([m for _, m in out])
+
+    old = np.stack([np.arange(4.0, 9.0), np.zeros(5), np.zeros(5)], -1)
+    query = np.array([6.5, 0.1, np.pi - 0.05])
+    poses = np.concatenate([old, [query]])
+    cfg = LoopConfig(
+        matcher=CorrelativeConfig(grid_size=384, linear_window=0.3,
+                                  angular_window=np.radians(4.0), angular_step=np.radians(1.0),
+                                  coarse_factor=3, top_k=4, refine_iterations=10),  # fmt: skip
+        submap_half=2, batch=1, inlier_distance=0.1,
+    )  # fmt: skip
+    params = CorrelativeParams.default(jnp.float32)._replace(
+        sigma=jnp.float32(0.05), gain=jnp.float32(3.0)
+    )  # the verification's field (jaxslam.place.verify.VerifyConfig)
+    truth = np.array([0.5, 0.1, np.pi - 0.05])  # the query in the frame of scan 2 (x = 6)
+    prior = (truth + [0.15, -0.1, np.radians(2.0)])[None]
+    pts, mask = scans(_corridor(True), poses)
+    plain = match_pairs([(5, 2)], poses, pts, mask, params, cfg, priors=prior)
+    vis = match_pairs([(5, 2)], poses, pts, mask, params, replace(cfg, visible_fitness=True),
+                      priors=prior)  # fmt: skip
+    # near the truth, not slid along the corridor (the field of bare returns is bumpy along the
+    # walls seen at grazing angles, see jaxslam.place.verify._densify: the best score here lies
+    # 6 cm and 3 degrees off the truth, measured on a grid of poses)
+    np.testing.assert_allclose(vis.relative[0, :2], truth[:2], atol=0.1)
+    assert abs(np.angle(np.exp(1j * (vis.relative[0, 2] - truth[2])))) < np.radians(4.0)
+    # over all points the right match fails the verification's fitness test, over what each
+    # side could see it passes (measured: 0.15 and 0.67)
+    assert min(plain.fitness[0], plain.fitness_back[0]) < 0.3 and plain.overlap[0] == 1.0
+    assert min(vis.fitness[0], vis.fitness_back[0]) > 0.6 and vis.overlap[0] < 0.8
+    assert vis.slide[0] < 0.8
+    # a bare corridor: the query fits as well 0.5 or 1 m along it
+    pts, mask = scans(_corridor(False), poses + [20.0, 0.0, 0.0])
+    bare = match_pairs([(5, 2)], poses + [20.0, 0.0, 0.0], pts, mask, params,
+                       replace(cfg, visible_fitness=True), priors=prior)  # fmt: skip
+    assert bare.slide[0] > 0.95
+    # the verification's test 2 with its defaults: the reverse pass is a loop, the bare
+    # corridor's match is not (its refinement also slid it 1.5 m along the axis)
+    vcfg = VerifyConfig()
+    assert vcfg.max_slide < bare.slide[0] and vis.slide[0] < vcfg.max_slide
+    assert _registered(vis, vcfg)[0] and not _registered(bare, vcfg)[0]
