@@ -224,7 +224,8 @@ class PairMatches(NamedTuple):
             submap after alignment.
         rmse: (P,) RMS distance of those inliers, metres.
         fitness_back: (P,) fraction of the submap's valid points within ``inlier_distance`` of the
-            aligned scan.
+            aligned scan. With ``visible_fitness`` both fractions are over the points the other
+            side could see.
         overlap: (P,) fraction of the query's valid points over which ``fitness`` is counted (1
             unless ``visible_fitness``).
         slide: (P,) the best match score of the pose shifted by 0.5 or 1 m (32 directions)

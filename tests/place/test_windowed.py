@@ -148,7 +148,7 @@ def test_visible_fitness_and_slide_of_a_reverse_pass():
     query = np.array([6.5, 0.1, np.pi - 0.05])
     poses = np.concatenate([old, [query]])
     cfg = LoopConfig(
-        matcher=CorrelativeConfig(grid_size=384, linear_window=0.3,
+        matcher=CorrelativeConfig(grid_size=256, linear_window=0.3,
                                   angular_window=np.radians(4.0), angular_step=np.radians(1.0),
                                   coarse_factor=3, top_k=4, refine_iterations=10),  # fmt: skip
         submap_half=2, batch=1, inlier_distance=0.1,
