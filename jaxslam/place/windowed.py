@@ -272,8 +272,9 @@ def match_pairs(
     K, N = key_points.shape[:2]
     h = config.submap_half
     B = config.batch
-    # the kernel depends on the matcher and the inlier distance only: one compilation serves every
-    # LoopConfig that shares them (the candidate selection fields do not reach it)
+    # the kernel depends on the matcher, the inlier distance and visible_fitness only: one
+    # compilation serves every LoopConfig that shares them (the candidate selection fields do
+    # not reach it)
     kernel = LoopConfig(
         matcher=config.matcher,
         inlier_distance=config.inlier_distance,
