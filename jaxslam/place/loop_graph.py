@@ -20,14 +20,19 @@ raw laser odometry, which drifts by metres within a hundred scans on the shared 
 ``repasses`` times, every query's candidates around the corrected estimate that were not matched
 before are matched, merged into the rows (a kept row stays) and checked with the rest from that
 estimate: a revisit whose window missed the drifting estimate of the first pass is found once
-later loops have corrected it; a loop of these passes must also agree with the corrected
-estimate (``repass_innovation``). Measured on the whole corrected logs in float64 with the
-laser odometry's turn retry (:class:`jaxslam.place.verify.OdometryConfig`), five-scan submaps
-and the fitness over what each side could see (:class:`jaxslam.place.verify.SearchConfig`),
-right / accepted loops Intel 322 / 322, ACES 52 / 52, CSAIL 21 / 21. The
-accepted loops are those the final :func:`graph_check` keeps. This is the loop stage of the 2D
-SLAM pipeline (:mod:`jaxslam.pipelines.slam`) with scans as keyframes and the laser odometry as
-the front end.
+later loops have corrected it, and a pair matched before is matched again when the estimate
+has moved its window since (``rematch_translation``, ``rematch_rotation``); a loop of these
+passes must also agree with the corrected estimate (``repass_innovation``). On request
+(``corridor_edges``) a match that fits as well slid along a corridor (test 2's slide bound)
+joins the graph as a **corridor edge**: its heading and its offset across the slide's axis,
+not along it (:func:`solve_loop_graph`'s ``axis``); it is never an accepted loop. Measured on
+the whole corrected logs in float64 with the laser odometry's turn retry
+(:class:`jaxslam.place.verify.OdometryConfig`), five-scan submaps and the fitness over what each
+side could see (:class:`jaxslam.place.verify.SearchConfig`), right / accepted loops Intel
+329 / 329, ACES 55 / 55, CSAIL 22 / 22 (without rematching 322 / 322, 52 / 52, 21 / 21; with
+corridor edges CSAIL 33 / 33, figures at :class:`IncrementalConfig`). The accepted loops are those the final :func:`graph_check` keeps. This is
+the loop stage of the 2D SLAM pipeline (:mod:`jaxslam.pipelines.slam`) with scans as keyframes
+and the laser odometry as the front end.
 """
 
 from __future__ import annotations
@@ -64,6 +69,9 @@ class GraphCheckConfig:
             (m, m, rad): measured on the shared logs, the scan-to-scan odometry's step error
             has median 0.15 m and 0.5-1 degree, with a tail to tens of degrees.
         loop_sigma: (x, y, theta) sigma of a loop edge.
+        corridor_sigma: (along, across) translation sigma of a corridor edge (m): a match that
+            fits as well slid along its ``slide_axis`` (:class:`jaxslam.place.windowed.PairMatches`)
+            measures the heading (``loop_sigma``'s) and the offset across the axis only.
         kernel, kernel_k: robust kernel of the loop edges (:mod:`jaxslam.posegraph.robust`).
         max_translation, max_rotation: residual bound of a kept loop in the solution (m, rad).
         rounds: solve / reject rounds.
@@ -71,6 +79,7 @@ class GraphCheckConfig:
 
     odometry_sigma: tuple[float, float, float] = (0.15, 0.15, math.radians(2.0))
     loop_sigma: tuple[float, float, float] = (0.1, 0.1, math.radians(1.0))
+    corridor_sigma: tuple[float, float] = (10.0, 0.1)
     kernel: str = "dcs"
     kernel_k: float = 100.0
     max_translation: float = 0.5
@@ -78,7 +87,11 @@ class GraphCheckConfig:
     rounds: int = 3
 
     def __post_init__(self):
-        if min(self.odometry_sigma) <= 0 or min(self.loop_sigma) <= 0:
+        if (
+            min(self.odometry_sigma) <= 0
+            or min(self.loop_sigma) <= 0
+            or min(self.corridor_sigma) <= 0
+        ):
             raise ConfigError("graph sigmas must be > 0")
         if self.max_translation <= 0 or self.max_rotation <= 0 or self.rounds < 1:
             raise ConfigError("need max_translation > 0, max_rotation > 0, rounds >= 1")
@@ -90,13 +103,30 @@ def _capacity(T: int, L: int) -> tuple[int, int]:
     return bucket(T), bucket(T - 1 + max(L, 1))
 
 
+def _loop_info(axis, L: int, config: GraphCheckConfig) -> np.ndarray:
+    """(L, 3, 3) information of the loop edges: ``loop_sigma``'s, and where ``axis`` (L,) is
+    finite (a corridor edge) the translation's along that direction of the query's frame weighs
+    ``corridor_sigma[0]``, across it ``corridor_sigma[1]``."""
+    info = np.repeat(np.diag(1.0 / np.square(config.loop_sigma))[None], L, 0)
+    if axis is None:
+        return info
+    axis = np.asarray(axis, float).reshape(L)
+    k = np.isfinite(axis)
+    c, s = np.cos(axis[k]), np.sin(axis[k])
+    R = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)  # columns: along, across
+    w = 1.0 / np.square(config.corridor_sigma)
+    info[k, :2, :2] = np.einsum("kij,j,klj->kil", R, w, R)
+    return info
+
+
 def solve_loop_graph(
-    odometry, init, match, query, relative, config: GraphCheckConfig, capacity=None
+    odometry, init, match, query, relative, config: GraphCheckConfig, capacity=None, axis=None
 ) -> np.ndarray:
     """Solved poses (T, 3) of the graph: odometry chain ``odometry`` (T, 3) and loop edges
     ``match -> query`` measuring ``relative`` (L, 3) (pose of the query in the match's frame),
     from ``init`` (T, 3); ``init`` when there is no loop. ``capacity``: padded (nodes, edges) so
-    that graphs of different sizes share one compiled solver."""
+    that graphs of different sizes share one compiled solver. ``axis`` (L,): corridor edges
+    where finite (:func:`_loop_info`)."""
     from jaxslam.posegraph import SolverConfig, optimize_chain
 
     init = np.asarray(init, float)
@@ -112,18 +142,25 @@ def solve_loop_graph(
         query,
         relative,
         np.diag(1.0 / np.square(config.odometry_sigma)),
-        np.diag(1.0 / np.square(config.loop_sigma)),
+        _loop_info(axis, L, config),
         SolverConfig(kernel=config.kernel, kernel_k=config.kernel_k),
         capacity=capacity or _capacity(T, L),
     )
     return np.asarray(out, float) if np.all(np.isfinite(out)) else init
 
 
-def loop_residuals(poses, match, query, relative) -> tuple[np.ndarray, np.ndarray]:
-    """Translation (m) and |rotation| (rad) residuals of loop edges in the solution ``poses``."""
-    err = between_poses(between_poses(poses[match], poses[query]), np.asarray(relative, float))
+def loop_residuals(poses, match, query, relative, axis=None) -> tuple[np.ndarray, np.ndarray]:
+    """Translation (m) and |rotation| (rad) residuals of loop edges in the solution ``poses``;
+    where ``axis`` (L,) is finite (a corridor edge), the translation's across that direction of
+    the query's frame only."""
+    err = between_poses(np.asarray(relative, float), between_poses(poses[match], poses[query]))
     err = np.asarray(err).reshape(-1, 3)
-    return np.hypot(err[:, 0], err[:, 1]), np.abs(_wrap(err[:, 2]))
+    t = np.hypot(err[:, 0], err[:, 1])
+    if axis is not None:
+        axis = np.asarray(axis, float).reshape(-1)
+        k = np.isfinite(axis)
+        t[k] = np.abs(-np.sin(axis[k]) * err[k, 0] + np.cos(axis[k]) * err[k, 1])
+    return t, np.abs(_wrap(err[:, 2]))
 
 
 class GraphCheck(NamedTuple):
@@ -143,7 +180,7 @@ class GraphCheck(NamedTuple):
 
 def graph_check(
     query, match, relative, ok, odometry, config: GraphCheckConfig = GraphCheckConfig(),
-    init=None,
+    init=None, axis=None,
 ) -> GraphCheck:  # fmt: skip
     """Keep the loops ``ok`` (P,) that agree with each other through the odometry chain.
 
@@ -152,6 +189,7 @@ def graph_check(
         ok: (P,) the loops to check (registered); the others are never kept.
         odometry: (T, 3) laser-odometry poses (the chain's edges).
         init: (T, 3) first estimate (default: ``odometry``).
+        axis: (P,) corridor edges where finite (:func:`solve_loop_graph`, :func:`loop_residuals`).
     """
     query, match = np.asarray(query, int), np.asarray(match, int)
     relative = np.asarray(relative, float).reshape(-1, 3)
@@ -159,6 +197,7 @@ def graph_check(
     odometry = np.asarray(odometry, float)
     init = odometry if init is None else np.asarray(init, float)
     P = len(query)
+    axis = np.full(P, np.nan) if axis is None else np.asarray(axis, float).reshape(P)
     nan = np.full(P, np.nan)
     idx = np.flatnonzero(ok)
     if idx.size == 0:
@@ -166,8 +205,10 @@ def graph_check(
     cap = _capacity(len(odometry), idx.size)
     use = idx
     for _ in range(config.rounds):
-        poses = solve_loop_graph(odometry, init, match[use], query[use], relative[use], config, cap)
-        t, r = loop_residuals(poses, match[idx], query[idx], relative[idx])
+        poses = solve_loop_graph(
+            odometry, init, match[use], query[use], relative[use], config, cap, axis[use]
+        )
+        t, r = loop_residuals(poses, match[idx], query[idx], relative[idx], axis[idx])
         good = (t <= config.max_translation) & (r <= config.max_rotation)
         new = idx[good]
         if np.array_equal(new, use):
@@ -222,6 +263,26 @@ class IncrementalConfig:
             heading limit), 269 right of 273 accepted (precision 0.985, F1 0.54) against
             233 / 234: more right loops, and three
             wrong ones from a room the estimate had not yet placed.
+        corridor_edges: a windowed match that passes test 2 but for its slide bound (it fits
+            as well slid along a corridor) joins the graph as a corridor edge: heading and
+            offset across the slide's axis (``graph.corridor_sigma``), with the pairwise
+            support (``pairwise``) of a loop or another corridor edge across that axis; the
+            graph check keeps it on those residuals. It is never an accepted loop (its two
+            scans may lie metres apart along the corridor). Off by default: it helps where
+            the revisits pass the other way along corridors and the heading drifts (CSAIL)
+            but lowers the precision on the held-out MIT infinite corridor log (below).
+        rematch_translation, rematch_rotation: in the repasses a pair matched before is matched
+            again when the estimate's relative pose of its two scans has since moved by at
+            least this much (m, rad): its matcher window is centred elsewhere now (inf: a pair
+            is matched once). Measured on the whole corrected logs (float64, the CLI's
+            options), right / accepted, rematching only (the default) / with corridor edges
+            (with their pairwise test) / neither: CSAIL 22 / 22 (F1 0.42), 33 / 33 (0.56),
+            21 / 21; ACES 55 / 55 (0.80), 56 / 56 (0.81), 52 / 52; Intel 329 / 329 (0.63),
+            323 / 325 (precision 0.994), 322 / 322; held out (thresholds not chosen on it),
+            MIT infinite corridor 336 / 346 (precision 0.971, F1 0.61), 323 / 347 (0.931),
+            325 / 335 (0.970). Corridor edges
+            without their pairwise test: CSAIL 30 / 30, Intel 349 / 349, ACES 56 / 56, the
+            infinite corridor 224 / 243 (0.922).
         accept_distance: an accepted loop's registered pose puts the two scans at most this far
             apart (m). The graph takes every kept loop within the registration's
             ``max_distance``; the accepted set leaves a margin below the 3 m of a revisit for
@@ -239,6 +300,9 @@ class IncrementalConfig:
     repasses: int = 3
     repass_innovation: float = 1.0
     repass_next: bool = False
+    corridor_edges: bool = False
+    rematch_translation: float = 0.5
+    rematch_rotation: float = math.radians(5.0)
 
     def __post_init__(self):
         if self.block < 1 or self.accept_distance <= 0:
@@ -247,6 +311,11 @@ class IncrementalConfig:
             raise ConfigError(f"repass_innovation must be > 0, got {self.repass_innovation}")
         if self.repasses < 0:
             raise ConfigError(f"repasses must be >= 0, got {self.repasses}")
+        if self.rematch_translation <= 0 or self.rematch_rotation <= 0:
+            raise ConfigError(
+                "rematch_translation and rematch_rotation must be > 0, got "
+                f"{self.rematch_translation}, {self.rematch_rotation}"
+            )
 
 
 class IncrementalResult(NamedTuple):
@@ -257,6 +326,8 @@ class IncrementalResult(NamedTuple):
             of the rows (``consistent``: kept by the graph check, within ``accept_distance``).
         estimate: (T, 3) the final graph solution (corrected laser odometry).
         pairs_evaluated: pairs matched.
+        corridor: (Q,) rows that are corridor edges the graph kept (``corridor_edges``): in
+            the estimate, not accepted loops.
     """
 
     query: np.ndarray
@@ -264,6 +335,7 @@ class IncrementalResult(NamedTuple):
     verification: V.Verification
     estimate: np.ndarray
     pairs_evaluated: int
+    corridor: np.ndarray
 
 
 def _propagate(est, odometry, start):
@@ -275,48 +347,61 @@ def _propagate(est, odometry, start):
 
 
 class _Rows:
-    """Growing per-query rows (host side): the best candidate of each query."""
+    """Growing per-query rows (host side): the best candidate of each query. ``axis`` is the
+    slide axis of a corridor edge, NaN for a loop."""
+
+    _cols = ("q", "m", "rel", "score", "fit", "rmse", "axis", "reg")
 
     def __init__(self):
-        self.q, self.m, self.rel, self.score, self.fit, self.rmse, self.reg = ([] for _ in range(7))
+        for c in self._cols:
+            setattr(self, c, [])
 
-    def add(self, q, m, rel, score, fit, rmse, reg):
-        for lst, v in zip(
-            (self.q, self.m, self.rel, self.score, self.fit, self.rmse, self.reg),
-            (q, m, rel, score, fit, rmse, reg),
-            strict=True,
-        ):
-            lst.append(v)
+    def add(self, *values):
+        for c, v in zip(self._cols, values, strict=True):
+            getattr(self, c).append(v)
 
     def arrays(self):
         return (
             np.asarray(self.q, int), np.asarray(self.m, int),
             np.asarray(self.rel, float).reshape(-1, 3), np.asarray(self.score, float),
             np.asarray(self.fit, float), np.asarray(self.rmse, float),
-            np.asarray(self.reg, bool),
+            np.asarray(self.axis, float), np.asarray(self.reg, bool),
         )  # fmt: skip
 
 
-def _best_rows(pairs, res, reg, rows: _Rows):
-    """Append the best candidate of each query of ``pairs`` (registered first, then score)."""
+def _best_rows(pairs, res, reg, rows: _Rows, corridor=None):
+    """Append the best candidate of each query of ``pairs``: registered loops first, then
+    corridor edges (``corridor`` (P,)), then the rest, each by score."""
+    corridor = np.zeros(len(pairs), bool) if corridor is None else corridor & ~reg
     for q in np.unique(pairs[:, 0]):
         k = np.flatnonzero(pairs[:, 0] == q)
-        pick = k[reg[k]] if reg[k].any() else k
+        pick = k[reg[k]] if reg[k].any() else k[corridor[k]] if corridor[k].any() else k
         b = pick[np.argmax(res.score[pick])]
         fit = min(res.fitness[b], res.fitness_back[b])
-        rows.add(q, pairs[b, 1], res.relative[b], res.score[b], fit, res.rmse[b], reg[b])
+        axis = res.slide_axis[b] if corridor[b] else np.nan
+        rows.add(
+            q, pairs[b, 1], res.relative[b], res.score[b], fit, res.rmse[b], axis,
+            reg[b] or corridor[b],
+        )  # fmt: skip
+
+
+def _level(axis, reg):
+    """2: a registered loop, 1: a corridor edge, 0: neither."""
+    return np.where(reg, np.where(np.isfinite(axis), 1, 2), 0)
 
 
 def _merge_rows(old, kept, new):
-    """Per-query rows ``(q, m, rel, score, fit, rmse, reg)`` of a later pass merged into the
-    earlier ones: a kept row stays; otherwise a registered new row replaces the old one, and any
-    new row replaces an unregistered one. Returns the rows in query order and their ``kept``."""
+    """Per-query rows ``(q, m, rel, score, fit, rmse, axis, reg)`` of a later pass merged into
+    the earlier ones: a kept loop stays, a kept corridor edge gives way to a new registered
+    loop; a row not kept gives way to a new row of its level (loop, corridor edge, neither) or
+    above. Returns the rows in query order and their ``kept``."""
     at = {int(v): k for k, v in enumerate(old[0])}
     keep_old = np.ones(len(old[0]), bool)
     take_new = np.zeros(len(new[0]), bool)
+    lo, ln = _level(old[-2], old[-1]), _level(new[-2], new[-1])
     for k, v in enumerate(new[0]):
         j = at.get(int(v))
-        if j is None or (not kept[j] and (new[-1][k] or not old[-1][j])):
+        if j is None or (ln[k] >= lo[j] if not kept[j] else lo[j] == 1 and ln[k] == 2):
             take_new[k] = True
             if j is not None:
                 keep_old[j] = False
@@ -324,6 +409,19 @@ def _merge_rows(old, kept, new):
     kept = np.concatenate([kept[keep_old], np.zeros(int(take_new.sum()), bool)])
     order = np.argsort(cols[0], kind="stable")
     return tuple(c[order] for c in cols), kept[order]
+
+
+def _settled(done, est, translation: float, rotation: float) -> set[tuple[int, int]]:
+    """The pairs of ``done`` (``(query, match) -> relative pose of the two in the estimate when
+    they were matched``) whose relative pose in ``est`` is within ``translation`` (m) and
+    ``rotation`` (rad) of that: their matcher window would be the same again."""
+    if not done:
+        return set()
+    keys = list(done)
+    k = np.asarray(keys, int)
+    d = between_poses(np.stack([done[p] for p in keys]), between_poses(est[k[:, 1]], est[k[:, 0]]))
+    same = (np.hypot(d[:, 0], d[:, 1]) < translation) & (np.abs(_wrap(d[:, 2])) < rotation)
+    return {p for p, ok in zip(keys, same, strict=True) if ok}
 
 
 def incremental_search(
@@ -357,14 +455,36 @@ def incremental_search(
         pinned = np.minimum(c[dpairs[:, 0]], c[dpairs[:, 1]]) >= config.descriptor_min_constraint
         tried += dq.size
 
-    def supported(q, m, rel, reg):  # registered, with the pairwise support when asked
-        return reg & V.consistent_loops(q, m, rel, reg, est, vcfg) if config.pairwise else reg
+    def supported(q, m, rel, axis, reg):
+        """Registered loops and corridor edges with the pairwise support (when asked): a loop
+        from another loop, a corridor edge from a loop or another corridor edge, across its
+        axis."""
+        corr = reg & np.isfinite(axis)
+        full = reg & ~corr
+        if config.pairwise:
+            full = full & V.consistent_loops(q, m, rel, full, est, vcfg)
+            corr = corr & V.consistent_loops(q, m, rel, reg, est, vcfg, axis=axis)
+        return full | corr
+
+    def corridor_rows(res, full, agree=None):  # test 2 passed but for the slide bound
+        if not config.corridor_edges:
+            return np.zeros(len(full), bool)
+        ok = V._registered(res, vcfg, slide=False) & ~full
+        return ok if agree is None else ok & agree
 
     est = odometry.copy()
     rows = _Rows()
     kept = seen = np.zeros(0, bool)
     cap = _capacity(T, T)
-    done: set[tuple[int, int]] = set()  # windowed pairs matched
+    # windowed pairs matched, with the estimate's relative pose of the pair at the time
+    done: dict[tuple[int, int], np.ndarray] = {}
+
+    def record(pairs):
+        for (qq, mm), rp in zip(
+            pairs, between_poses(est[pairs[:, 1]], est[pairs[:, 0]]), strict=True
+        ):
+            done[(int(qq), int(mm))] = rp
+
     for a in range(loop.min_separation, T, config.block):
         e = min(a + config.block, T)
         qs = np.arange(a, e)
@@ -372,10 +492,11 @@ def incremental_search(
         pairs = loop_candidates(est, qs, loop) if config.windowed else []
         pairs = np.asarray(pairs, int).reshape(-1, 2)
         pin = np.ones(len(pairs), bool)
+        windowed = np.ones(len(pairs), bool)
         if len(pairs):
             res = match_pairs(pairs, est, points, mask, params, loop)
             tried += len(pairs)
-            done.update(map(tuple, pairs.tolist()))
+            record(pairs)
         else:
             res = None
         if dq.size:
@@ -383,6 +504,7 @@ def incremental_search(
             if sel.size:
                 sub = type(dres)(*(v[sel] for v in dres))
                 pin = np.concatenate([np.ones(len(pairs), bool), pinned[sel]])
+                windowed = np.concatenate([windowed, np.zeros(sel.size, bool)])
                 pairs = np.concatenate([pairs, dpairs[sel]])
                 res = (
                     sub
@@ -391,52 +513,62 @@ def incremental_search(
                 )
         if res is None or not len(pairs):
             continue
-        _best_rows(pairs, res, V._registered(res, vcfg) & pin, rows)
-        q, m, rel, *_, reg = rows.arrays()
+        full = V._registered(res, vcfg) & pin
+        _best_rows(pairs, res, full, rows, corridor_rows(res, full) & windowed)
+        q, m, rel, *_, axis, reg = rows.arrays()
         grow = np.zeros(len(q) - before, bool)
         kept, seen = np.concatenate([kept, grow]), np.concatenate([seen, grow])
-        ok = supported(q, m, rel, reg)
+        ok = supported(q, m, rel, axis, reg)
         if not (ok & ~seen).any():
             continue
         seen = seen | ok
         use = np.flatnonzero(kept | ok)
-        sol = solve_loop_graph(odometry[:e], est[:e], m[use], q[use], rel[use], gcfg, cap)
-        t, r = loop_residuals(sol, m[use], q[use], rel[use])
+        sol = solve_loop_graph(
+            odometry[:e], est[:e], m[use], q[use], rel[use], gcfg, cap, axis[use]
+        )
+        t, r = loop_residuals(sol, m[use], q[use], rel[use], axis[use])
         good = use[(t <= gcfg.max_translation) & (r <= gcfg.max_rotation)]
         kept = np.zeros(len(q), bool)
         kept[good] = True
         if good.size and good.size < use.size:
-            sol = solve_loop_graph(odometry[:e], est[:e], m[good], q[good], rel[good], gcfg, cap)
+            sol = solve_loop_graph(
+                odometry[:e], est[:e], m[good], q[good], rel[good], gcfg, cap, axis[good]
+            )
         if good.size:
             est[:e] = sol
             est = _propagate(est, odometry, e)
     cols = rows.arrays()
     if kept.any():  # the kept loops in the final solution
-        chk = graph_check(*cols[:3], kept, odometry, gcfg, init=est)
+        chk = graph_check(*cols[:3], kept, odometry, gcfg, init=est, axis=cols[-2])
         kept, est = chk.kept, chk.poses
     for _ in range(config.repasses if config.windowed else 0):
         qs = np.arange(loop.min_separation, T)
+        skip = _settled(done, est, config.rematch_translation, config.rematch_rotation)
         if config.repass_next:
-            pairs = loop_candidates(est, qs, loop, exclude=done)
+            pairs = loop_candidates(est, qs, loop, exclude=skip)
         else:
-            pairs = [p for p in loop_candidates(est, qs, loop) if p not in done]
+            pairs = [p for p in loop_candidates(est, qs, loop) if p not in skip]
         if not pairs:
             break
-        done.update(pairs)
         pairs = np.asarray(pairs, int).reshape(-1, 2)
+        record(pairs)
         res = match_pairs(pairs, est, points, mask, params, loop)
         tried += len(pairs)
-        # the registered pose against the corrected estimate's, as a loop's residual
-        agree = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative)[0] <= (
-            config.repass_innovation
-        )
+        # the registered pose against the corrected estimate's, as a loop's residual (a
+        # corridor edge's: across its axis)
+        inn = config.repass_innovation
+        agree = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative)[0] <= inn
+        across = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative, res.slide_axis)
+        full = V._registered(res, vcfg) & agree
         new = _Rows()
-        _best_rows(pairs, res, V._registered(res, vcfg) & agree, new)
+        _best_rows(pairs, res, full, new, corridor_rows(res, full, across[0] <= inn))
         cols, kept = _merge_rows(cols, kept, new.arrays())
-        q, m, rel, *_, reg = cols
-        chk = graph_check(q, m, rel, supported(q, m, rel, reg) | kept, odometry, gcfg, init=est)
+        q, m, rel, *_, axis, reg = cols
+        ok = supported(q, m, rel, axis, reg) | kept
+        chk = graph_check(q, m, rel, ok, odometry, gcfg, init=est, axis=axis)
         kept, est = chk.kept, chk.poses
-    q, m, rel, score, fit, rmse, reg = cols
-    kept = kept & (np.hypot(rel[:, 0], rel[:, 1]) <= config.accept_distance)
-    ver = V.Verification(rel, score, fit, rmse, reg, kept)
-    return IncrementalResult(q, m, ver, est, tried)
+    q, m, rel, score, fit, rmse, axis, reg = cols
+    corridor = np.isfinite(axis)
+    loops = kept & ~corridor & (np.hypot(rel[:, 0], rel[:, 1]) <= config.accept_distance)
+    ver = V.Verification(rel, score, fit, rmse, reg & ~corridor, loops)
+    return IncrementalResult(q, m, ver, est, tried, kept & corridor)

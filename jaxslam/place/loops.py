@@ -404,7 +404,8 @@ def detect_loops(
             q, m, v, n_pairs = ires.query, ires.match, ires.verification, ires.pairs_evaluated
             accepted = v.consistent
             info.update(registered=int(v.registered.sum()), seeds="scancontext" if o.seeds
-                        else "none", block=icfg.block, repasses=icfg.repasses)  # fmt: skip
+                        else "none", block=icfg.block, repasses=icfg.repasses,
+                        corridor_edges=int(ires.corridor.sum()))  # fmt: skip
         else:
             # unverified: the search with its own matcher settings (``search.verify``)
             sres = V.search_loops(pts, mask, odo, replace(scfg, verify=o.search.verify))

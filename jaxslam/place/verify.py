@@ -316,11 +316,16 @@ def scan_constraint(points, mask, max_gap: float = 0.5) -> np.ndarray:
     return ev[:, 0] / np.maximum(ev[:, 1], 1e-12)
 
 
-def consistent_loops(query, match, relative, ok, odometry, config: VerifyConfig) -> np.ndarray:
-    """Test 3 of the module doc over the loops with ``ok`` (P,); returns (P,) bool."""
+def consistent_loops(
+    query, match, relative, ok, odometry, config: VerifyConfig, axis=None
+) -> np.ndarray:
+    """Test 3 of the module doc over the loops with ``ok`` (P,); returns (P,) bool. Where
+    ``axis`` (P,) is finite (a corridor edge, :mod:`jaxslam.place.loop_graph`), only the
+    translation's component across that direction of the query's frame is compared."""
     query, match = np.asarray(query, int), np.asarray(match, int)
     relative = np.asarray(relative, float)
     ok = np.asarray(ok, bool)
+    axis = np.full(len(query), np.nan) if axis is None else np.asarray(axis, float)
     W = config.consistency_window
     out = np.zeros(len(query), bool)
     if W == 0:
@@ -336,7 +341,10 @@ def consistent_loops(query, match, relative, ok, odometry, config: VerifyConfig)
         o_q = between(odometry[query[near]], odometry[query[k]])  # q_l -> q_k
         pred = compose(compose(o_m, relative[near]), o_q)
         err = between(pred, relative[k])
-        good = (np.hypot(err[:, 0], err[:, 1]) < config.consistency_translation) & (
+        t = np.hypot(err[:, 0], err[:, 1])
+        if np.isfinite(axis[k]):
+            t = np.abs(-np.sin(axis[k]) * err[:, 0] + np.cos(axis[k]) * err[:, 1])
+        good = (t < config.consistency_translation) & (
             np.abs(err[:, 2]) < config.consistency_rotation
         )
         out[k] = bool(good.any())
@@ -372,16 +380,17 @@ def verify_loops(
     return _decide(query, match, res, odometry, config)
 
 
-def _registered(res, config: VerifyConfig) -> np.ndarray:
-    """Test 2 of the module doc on :class:`jaxslam.place.windowed.PairMatches` rows."""
+def _registered(res, config: VerifyConfig, slide: bool = True) -> np.ndarray:
+    """Test 2 of the module doc on :class:`jaxslam.place.windowed.PairMatches` rows (without
+    its slide bound when ``slide`` is false)."""
     fitness = np.minimum(res.fitness, res.fitness_back)
-    return (
+    ok = (
         (res.score >= config.min_score)
         & (fitness >= config.min_fitness)
         & (res.rmse <= config.max_rmse)
         & (np.hypot(res.relative[:, 0], res.relative[:, 1]) <= config.max_distance)
-        & (res.slide <= config.max_slide)
     )
+    return ok & (res.slide <= config.max_slide) if slide else ok
 
 
 def _decide(query, match, res, odometry, config: VerifyConfig) -> Verification:
@@ -407,9 +416,11 @@ class SearchConfig:
             what each side could see (``visible_fitness``): on these 180-degree scanners a
             scan passing the other way sees the place's other half, which the older pass's
             scans before the candidate saw. Measured on the whole corrected logs (float64, the
-            CLI's options, the verification's ``min_fitness`` 0.55 and ``max_slide`` 0.95),
-            right / accepted (F1): Intel 322 / 322 (0.62), ACES 52 / 52 (0.77), CSAIL 21 / 21
-            (0.40); with one-scan submaps and the plain fitness (``min_fitness`` 0.45, no
+            CLI's options, the verification's ``min_fitness`` 0.55 and ``max_slide`` 0.95, the
+            incremental search without its rematching,
+            :class:`jaxslam.place.loop_graph.IncrementalConfig`), right / accepted (F1): Intel
+            322 / 322 (0.62), ACES 52 / 52 (0.77), CSAIL 21 / 21 (0.40); with it (the
+            default) 329 / 329 (0.63), 55 / 55 (0.80), 22 / 22 (0.42); with one-scan submaps and the plain fitness (``min_fitness`` 0.45, no
             slide test), candidates facing within 120 degrees of the query: 251 / 253 (0.52),
             43 / 43 (0.68), 16 / 16 (0.32); five-scan submaps with ``min_fitness`` 0.45 and no
             slide test: Intel 311 / 322 (precision 0.966; benchmarks/NOTES.md).

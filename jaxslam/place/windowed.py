@@ -204,7 +204,10 @@ def _match_batch(
             lambda d: match_score(grid, p, m, res.pose.at[:2].add(d), config.matcher)
         )(shifts)
         slide = jnp.max(shifted) / jnp.maximum(res.score, 1e-9)
-        return res.pose, res.score, fitness, rmse, back, overlap, slide
+        # the direction of the best shift in the query's frame: a corridor's axis
+        axis = jnp.take(jnp.concatenate([a, a]), jnp.argmax(shifted)).astype(p.dtype) - res.pose[2]
+        axis = jnp.arctan2(jnp.sin(axis), jnp.cos(axis))
+        return res.pose, res.score, fitness, rmse, back, overlap, slide, axis
 
     return jax.vmap(one)(sub_pts, sub_mask, sub_poses, centers, pts, mask, priors)
 
@@ -231,6 +234,8 @@ class PairMatches(NamedTuple):
         slide: (P,) the best match score of the pose shifted by 0.5 or 1 m (32 directions)
             over the match's own: near 1 when the scan fits equally well slid along a
             corridor.
+        slide_axis: (P,) the direction of that best shift in the query's frame (rad): the
+            corridor's axis when ``slide`` is near 1.
     """
 
     relative: np.ndarray
@@ -240,6 +245,7 @@ class PairMatches(NamedTuple):
     fitness_back: np.ndarray
     overlap: np.ndarray
     slide: np.ndarray
+    slide_axis: np.ndarray
 
 
 def match_pairs(
@@ -262,7 +268,7 @@ def match_pairs(
     dt = np.dtype(params.sigma.dtype)
     if P == 0:
         e = np.zeros((0,), dt)
-        return PairMatches(np.zeros((0, 3), dt), e, e, e, e, e, e)
+        return PairMatches(np.zeros((0, 3), dt), e, e, e, e, e, e, e)
     pairs = np.asarray(pairs, int).reshape(-1, 2)
     zero = jnp.zeros((), params.sigma.dtype)
     params = params._replace(prior_translation=zero, prior_rotation=zero)
@@ -280,7 +286,7 @@ def match_pairs(
         inlier_distance=config.inlier_distance,
         visible_fitness=config.visible_fitness,
     )
-    out = [[], [], [], [], [], [], []]
+    out = [[] for _ in PairMatches._fields]
     for a in range(0, P, B):
         chunk = pairs[a : a + B]
         pri = priors[a : a + B]
@@ -311,7 +317,7 @@ def match_pairs(
         )
         pose = np.asarray(res[0], float)[:n]
         out[0].append(between_poses(estimates[c[:n]], pose))
-        for k in range(1, 7):
+        for k in range(1, len(out)):
             out[k].append(np.asarray(res[k], float)[:n])
 
     return PairMatches(*(np.concatenate(v) for v in out))

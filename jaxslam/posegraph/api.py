@@ -114,7 +114,8 @@ def optimize_chain(
         odometry: (K - 1, p) measurements of the edges ``k -> k + 1`` (plain).
         loop_i, loop_j, loop_meas: (L,), (L,), (L, p) loop edges ``loop_i -> loop_j``, robust
             (``config.kernel``).
-        odometry_info, loop_info: information matrix shared by every edge of the kind.
+        odometry_info: information matrix shared by every odometry edge.
+        loop_info: information matrix shared by every loop edge, or (L, d, d) one per edge.
         backend: as :func:`optimize`.
         capacity: padded ``(poses, edges)`` (see :func:`from_arrays`), so that graphs of
             different sizes share one compiled solver.
@@ -130,14 +131,16 @@ def optimize_chain(
     K = init.shape[0]
     loop_i, loop_j = np.asarray(loop_i, int).reshape(-1), np.asarray(loop_j, int).reshape(-1)
     L = loop_i.size
+    odometry_info = np.asarray(odometry_info, float)
+    loop_info = np.asarray(loop_info, float)
+    if loop_info.ndim == 2:
+        loop_info = np.repeat(loop_info[None], L, 0)
     g = from_arrays(
         poses=init,
         edge_i=np.concatenate([np.arange(K - 1), loop_i]),
         edge_j=np.concatenate([np.arange(1, K), loop_j]),
         edge_meas=np.concatenate([odometry, np.asarray(loop_meas, float).reshape(L, -1)]),
-        edge_info=np.concatenate(
-            [np.repeat(odometry_info[None], K - 1, 0), np.repeat(loop_info[None], L, 0)]
-        ),
+        edge_info=np.concatenate([np.repeat(odometry_info[None], K - 1, 0), loop_info]),
         robust_mask=np.concatenate([np.zeros(K - 1, bool), np.ones(L, bool)]),
         capacity=capacity,
     )

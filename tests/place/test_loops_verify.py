@@ -42,6 +42,14 @@ def test_consistency_by_hand():
     # 50 and 52 agree; 54 is wrong; 40 has no query within 4 scans
     np.testing.assert_array_equal(got, [True, True, False, False])
     assert not V.consistent_loops(q, m, rel, np.array([1, 0, 1, 1], bool), odo, cfg).any()
+    # the third as a corridor edge along its query's x axis: the 1 m along x is not compared
+    # (50 and 52 still support it), 1 m across would be
+    axis = np.array([np.nan, np.nan, 0.0, np.nan])
+    got = V.consistent_loops(q, m, rel, ok, odo, cfg, axis=axis)
+    np.testing.assert_array_equal(got, [True, True, True, False])
+    rel[2] = V.compose(V.between(world[m[2:3]], world[q[2:3]]), [[0.0, 1.0, 0.0]])[0]
+    got = V.consistent_loops(q, m, rel, ok, odo, cfg, axis=axis)
+    np.testing.assert_array_equal(got, [True, True, False, False])
 
 
 def _square_run(seed=0):
@@ -97,23 +105,26 @@ def test_graph_check_rejects_planted_false_run():
 
 
 def test_merge_rows_of_a_later_pass_by_hand():
-    """A later pass's rows: a kept row stays, a registered row replaces an unkept one, any row
+    """A later pass's rows: a kept loop stays, a registered row replaces an unkept one, any row
     replaces an unregistered one, an unregistered row never replaces a registered one, a new
-    query joins in query order; ``kept`` follows its rows (new rows are not kept)."""
+    query joins in query order; ``kept`` follows its rows (new rows are not kept). A kept
+    corridor edge (finite axis) gives way to a registered loop only, an unkept one to a
+    corridor edge too."""
     from jaxslam.place.loop_graph import IncrementalConfig, _merge_rows
 
-    def rows(q, m, reg):
+    def rows(q, m, reg, axis=None):
         n = len(q)
         rel = np.c_[np.asarray(m, float), np.zeros(n), np.zeros(n)]  # dx = match: traceable
+        axis = np.full(n, np.nan) if axis is None else np.asarray(axis, float)
         return (np.asarray(q), np.asarray(m), rel, np.asarray(m) / 10.0, np.full(n, 0.5),
-                np.full(n, 0.05), np.asarray(reg, bool))  # fmt: skip
+                np.full(n, 0.05), axis, np.asarray(reg, bool))  # fmt: skip
 
     # queries 60 (kept), 61 (registered, not kept), 62 (unregistered), 63 (registered)
     old = rows([60, 61, 62, 63], [1, 2, 3, 4], [True, True, False, True])
     kept = np.array([True, False, False, False])
     # new rows: 60 registered, 61 registered, 62 unregistered, 63 unregistered, 55 new
     new = rows([55, 60, 61, 62, 63], [9, 10, 11, 12, 13], [False, True, True, False, False])
-    (q, m, rel, score, fit, rmse, reg), k = _merge_rows(old, kept, new)
+    (q, m, rel, score, fit, rmse, axis, reg), k = _merge_rows(old, kept, new)
     assert q.tolist() == [55, 60, 61, 62, 63]
     assert m.tolist() == [9, 1, 11, 12, 4]
     assert reg.tolist() == [False, True, True, False, True]
@@ -121,8 +132,78 @@ def test_merge_rows_of_a_later_pass_by_hand():
     np.testing.assert_array_equal(rel[:, 0], m)  # every column moved with its row
     np.testing.assert_array_equal(score, m / 10.0)
     assert rel.shape == (5, 3) and q.dtype.kind == "i" and reg.dtype == bool
+    assert np.isnan(axis).all()
+    # corridor edges: 70 kept, 71 kept, 72 not kept, 73 a kept loop
+    nan = np.nan
+    old = rows([70, 71, 72, 73], [1, 2, 3, 4], [True] * 4, [0.5, 0.5, 0.5, nan])
+    kept = np.array([True, True, False, True])
+    # new: 70 a loop, 71 a corridor edge, 72 a corridor edge, 73 a corridor edge
+    new = rows([70, 71, 72, 73], [10, 11, 12, 13], [True] * 4, [nan, 1.0, 1.0, 1.0])
+    (q, m, rel, score, fit, rmse, axis, reg), k = _merge_rows(old, kept, new)
+    assert m.tolist() == [10, 2, 12, 4]
+    np.testing.assert_array_equal(axis, [nan, 0.5, 1.0, nan])
+    assert k.tolist() == [False, True, False, True]
     with pytest.raises(ConfigError, match="repasses"):
         IncrementalConfig(repasses=-1)
+    with pytest.raises(ConfigError, match="rematch"):
+        IncrementalConfig(rematch_translation=0.0)
+
+
+def test_corridor_edge_pulls_across_its_axis_and_heading_only():
+    """A straight chain along x (laser frame = world frame), closed by one edge 60 -> 0 whose
+    measurement is the chain's with an offset in the query's frame. As a full loop edge the
+    solution satisfies it. As a corridor edge along x (10 m sigma along) it satisfies the
+    heading and the offset across x, and leaves the 3 m along x unpulled; with the axis along
+    y, x is pulled and y is not. Residuals by hand: the across component only."""
+    T = 61
+    odo = np.c_[np.arange(T) * 0.5, np.zeros(T), np.zeros(T)]
+    true = V.between(odo[[0]], odo[[T - 1]])[0]
+    cfg = LG.GraphCheckConfig()
+    i, j = np.array([0]), np.array([T - 1])
+
+    def solve_and_split(offset, axis):
+        meas = V.compose(true, offset)[None]
+        sol = LG.solve_loop_graph(odo, odo, i, j, meas, cfg, axis=axis)
+        # the edge's error in the measurement's frame, and its turn
+        err = V.between(meas, V.between(sol[i], sol[j]))[0]
+        return err, LG.loop_residuals(sol, i, j, meas, axis)
+
+    turned = [3.0, 0.4, np.radians(2.0)]
+    err, (t, r) = solve_and_split(turned, None)
+    assert np.hypot(err[0], err[1]) < 0.05 and r[0] < np.radians(0.1)
+    err, (t, r) = solve_and_split(turned, np.array([0.0]))
+    assert abs(err[1]) < 0.01 and r[0] < np.radians(0.1)  # across and heading: held
+    assert abs(err[0]) > 2.9  # along: free
+    assert t[0] == pytest.approx(abs(err[1]), abs=1e-12)
+    err, (t, r) = solve_and_split([3.0, 0.4, 0.0], np.array([np.pi / 2]))
+    assert abs(err[0]) < 0.05 and abs(err[1]) > 0.35  # x is across now, y along
+    assert t[0] == pytest.approx(abs(err[0]), abs=1e-12)
+    # residuals of the edge in the chain itself (no solve)
+    meas = V.compose(true, turned)[None]
+    t_full, r = LG.loop_residuals(odo, i, j, meas)
+    t_ax, _ = LG.loop_residuals(odo, i, j, meas, np.array([0.0]))
+    e = V.between(meas, V.between(odo[i], odo[j]))[0]
+    assert t_full[0] == pytest.approx(np.hypot(3.0, 0.4), abs=1e-9)
+    assert t_ax[0] == pytest.approx(abs(e[1]), abs=1e-12) and t_ax[0] < t_full[0] / 5
+    assert r[0] == pytest.approx(np.radians(2.0))
+
+
+def test_settled_pairs_by_hand():
+    """A matched pair is settled while the estimate's relative pose of its two scans stays
+    within the rematch bounds of the one it was matched from."""
+    from jaxslam.place.loop_graph import _settled
+
+    est = np.zeros((10, 3))
+    est[:, 0] = np.arange(10.0)
+    done = {(9, 0): V.between(est[[0]], est[[9]])[0], (8, 1): V.between(est[[1]], est[[8]])[0],
+            (7, 2): V.between(est[[2]], est[[7]])[0]}  # fmt: skip
+    moved = est.copy()
+    moved[8] += [0.6, 0.0, 0.0]  # (8, 1) moved 0.6 m
+    moved[7] += [0.0, 0.0, np.radians(6.0)]  # (7, 2) turned 6 degrees
+    assert _settled(done, est, 0.5, np.radians(5.0)) == set(done)
+    assert _settled(done, moved, 0.5, np.radians(5.0)) == {(9, 0)}
+    assert _settled(done, moved, 1.0, np.radians(10.0)) == set(done)
+    assert _settled({}, est, 0.5, 0.1) == set()
 
 
 def test_accepted_metrics_by_hand():
@@ -254,10 +335,11 @@ def test_loops_search_cli(tmp_path, data_file):
     assert np.all(
         np.array([int(r["match"]) for r in rows]) < np.array([int(r["query"]) for r in rows]) - 50
     )
-    # measured: 99 queries had a candidate, 33 accepted, all right (56 queries have a revisit:
-    # recall 0.59, F1 0.74; with one-scan submaps, the plain fitness and candidates facing
-    # within 120 degrees, 43, F1 0.87, where the whole log gives 251 / 253 against 322 / 322;
-    # before the graph-corrected estimate and the Scan Context seeds, 2)
+    # measured: 46 accepted, all right (56 queries have a revisit: recall 0.82, F1 0.90;
+    # without the repasses' rematching 33, F1 0.74; with one-scan submaps, the plain fitness
+    # and candidates facing within 120 degrees, 43, F1 0.87, where the whole log gives
+    # 251 / 253 against 329 / 329; before the graph-corrected estimate and the Scan Context
+    # seeds, 2)
     assert summ["precision"] == 1.0 and right.sum() >= 20
 
 
@@ -284,10 +366,11 @@ def prefix_log(data_file):
 def test_accepted_loop_precision(prefix_log, name, scans, method, min_right):
     """Precision of the accepted (registered, pairwise-consistent, graph-checked) loops on an
     Intel prefix (the search) and the whole ACES log (Scan Context, verified), with a floor on
-    the right ones (accepting nothing fails). Measured here: Intel 200 scans 87 of 87 right,
-    ACES 13 of 13; whole logs (README, float64, 3 repasses): search 322 of 322 right on Intel,
-    52 of 52 on ACES, 21 of 21 on CSAIL; verified Scan Context 45 / 13 / 8, all right. The
-    registered candidates alone: 0.33-0.74.
+    the right ones (accepting nothing fails). Measured here: Intel 200 scans 89 of 89 right
+    (87 / 87 without the repasses' rematching), ACES 13 of 13; whole logs (README, float64, 3
+    repasses): search 329 of 329 right on Intel, 55 of 55 on ACES, 22 of 22 on CSAIL;
+    verified Scan Context 45 / 13 / 8, all right. The registered candidates alone:
+    0.33-0.74.
     ACES and CSAIL have their revisits after scan 300, so no shorter prefix tests them."""
     from jaxslam.place import loops as LP
 

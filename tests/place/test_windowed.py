@@ -177,6 +177,8 @@ def test_visible_fitness_and_slide_of_a_reverse_pass():
     bare = match_pairs([(5, 2)], poses + [20.0, 0.0, 0.0], pts, mask, params,
                        replace(cfg, visible_fitness=True), priors=prior)  # fmt: skip
     assert bare.slide[0] > 0.95
+    # ... along the corridor's axis: world x, in the frame of the query (heading ~pi) ~0 mod pi
+    assert abs(np.sin(bare.slide_axis[0])) < np.sin(np.radians(12.0))
     # the verification's test 2 with its defaults: the reverse pass is a loop, the bare
     # corridor's match is not (its refinement also slid it 1.5 m along the axis)
     vcfg = VerifyConfig()
