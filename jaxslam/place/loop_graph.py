@@ -159,7 +159,7 @@ def loop_residuals(poses, match, query, relative, axis=None) -> tuple[np.ndarray
     if axis is not None:
         axis = np.asarray(axis, float).reshape(-1)
         k = np.isfinite(axis)
-        t[k] = np.abs(-np.sin(axis[k]) * err[k, 0] + np.cos(axis[k]) * err[k, 1])
+        t[k] = V._across(err[k], axis[k])
     return t, np.abs(_wrap(err[:, 2]))
 
 
@@ -463,14 +463,20 @@ def incremental_search(
         full = reg & ~corr
         if config.pairwise:
             full = full & V.consistent_loops(q, m, rel, full, est, vcfg)
-            corr = corr & V.consistent_loops(q, m, rel, reg, est, vcfg, axis=axis)
+            if corr.any():
+                corr = corr & V.consistent_loops(q, m, rel, reg, est, vcfg, axis=axis)
         return full | corr
 
-    def corridor_rows(res, full, agree=None):  # test 2 passed but for the slide bound
+    def corridor_rows(res, full, pairs=None):
+        """Test 2 passed but for the slide bound; with ``pairs`` (a repass), the offset across
+        the slide's axis agreeing with the estimate (``repass_innovation``)."""
         if not config.corridor_edges:
             return np.zeros(len(full), bool)
         ok = V._registered(res, vcfg, slide=False) & ~full
-        return ok if agree is None else ok & agree
+        if pairs is not None:
+            across = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative, res.slide_axis)
+            ok &= across[0] <= config.repass_innovation
+        return ok
 
     est = odometry.copy()
     rows = _Rows()
@@ -555,13 +561,13 @@ def incremental_search(
         res = match_pairs(pairs, est, points, mask, params, loop)
         tried += len(pairs)
         # the registered pose against the corrected estimate's, as a loop's residual (a
-        # corridor edge's: across its axis)
-        inn = config.repass_innovation
-        agree = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative)[0] <= inn
-        across = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative, res.slide_axis)
+        # corridor edge's: across its axis, in corridor_rows)
+        agree = loop_residuals(est, pairs[:, 1], pairs[:, 0], res.relative)[0] <= (
+            config.repass_innovation
+        )
         full = V._registered(res, vcfg) & agree
         new = _Rows()
-        _best_rows(pairs, res, full, new, corridor_rows(res, full, across[0] <= inn))
+        _best_rows(pairs, res, full, new, corridor_rows(res, full, pairs))
         cols, kept = _merge_rows(cols, kept, new.arrays())
         q, m, rel, *_, axis, reg = cols
         ok = supported(q, m, rel, axis, reg) | kept

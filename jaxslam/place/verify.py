@@ -316,6 +316,12 @@ def scan_constraint(points, mask, max_gap: float = 0.5) -> np.ndarray:
     return ev[:, 0] / np.maximum(ev[:, 1], 1e-12)
 
 
+def _across(err, axis):
+    """The size of the component of translations ``err`` (..., >= 2) across the direction
+    ``axis`` (rad, in their frame): what a corridor edge measures of a loop's error."""
+    return np.abs(-np.sin(axis) * err[..., 0] + np.cos(axis) * err[..., 1])
+
+
 def consistent_loops(
     query, match, relative, ok, odometry, config: VerifyConfig, axis=None
 ) -> np.ndarray:
@@ -343,7 +349,7 @@ def consistent_loops(
         err = between(pred, relative[k])
         t = np.hypot(err[:, 0], err[:, 1])
         if np.isfinite(axis[k]):
-            t = np.abs(-np.sin(axis[k]) * err[:, 0] + np.cos(axis[k]) * err[:, 1])
+            t = _across(err, axis[k])
         good = (t < config.consistency_translation) & (
             np.abs(err[:, 2]) < config.consistency_rotation
         )

@@ -115,9 +115,7 @@ def seen_by(frame_pts, scan_pts, scan_mask):
     d = jnp.abs(jnp.remainder(b[:, None] - th[None, :] + jnp.pi, 2 * jnp.pi) - jnp.pi)
     d = jnp.where(scan_mask[None, :], d, jnp.inf)
     k = jnp.argmin(d, 1)
-    return (jnp.take_along_axis(d, k[:, None], 1)[:, 0] < _SEEN_BEARING) & (
-        rho <= r[k] + _SEEN_DEPTH
-    )
+    return (jnp.min(d, 1) < _SEEN_BEARING) & (rho <= r[k] + _SEEN_DEPTH)
 
 
 def _to_frame(pose, pts):
