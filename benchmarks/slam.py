@@ -6,6 +6,7 @@ E5-1650 at 3.2 GHz).
                                          # then the six corrected logs (ATE with and without loops)
     python benchmarks/slam.py --quick    # first 2,000 raw Intel scans (jax back end)
     python benchmarks/slam.py --corrected-only   # the corrected-log table alone
+    python benchmarks/slam.py --backends jax --no-corrected   # Intel and FR079, our back end
 
 The corrected logs' odometry fields are their reference poses, so they are run with the protocol
 of ``jaxslam.sim.odometry``: the reference's increments plus random-walk noise
@@ -127,6 +128,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--logs", default=",".join(CORRECTED), help="corrected logs (comma list)")
     ap.add_argument("--modes", default="none,search,both", help="--loops modes (comma list)")
+    ap.add_argument(
+        "--backends", default="jax,gtsam", help="back ends of the raw logs (comma list)"
+    )
+    ap.add_argument(
+        "--no-corrected", action="store_true", help="the raw-log table only (no corrected logs)"
+    )
     args = ap.parse_args(argv)
     import jaxslam
 
@@ -139,7 +146,7 @@ def main(argv=None) -> int:
         runs.append(_run("intel", args.max_scans or 2000, "jax", "wheel"))
     else:
         for name in ("intel", "fr079"):
-            for backend in ("jax", "gtsam"):
+            for backend in args.backends.split(","):
                 runs.append(_run(name, args.max_scans, backend, "wheel"))
     print(
         f"jaxslam {getattr(jaxslam, '__version__', '?')}; cores: {os.cpu_count()} (machine shared)"
@@ -170,8 +177,8 @@ def main(argv=None) -> int:
             f"| {r['realtime_factor_excluding_compile'] or float('nan'):.2f} | {r['compile_s']:.1f} "
             f"| {r['scans_per_s']:.1f} | {p['trans_m']} | {p['rot_deg']} | {p['realtime']:.1f} |"
         )
-    if not args.quick:
-        _corrected_table(("jax", "gtsam"))
+    if not args.quick and not args.no_corrected:
+        _corrected_table(tuple(args.backends.split(",")))
     intel = next(r for r in runs if r["log"] == "intel")
     print(
         json.dumps(

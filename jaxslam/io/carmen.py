@@ -22,7 +22,7 @@ import numpy as np
 from jaxslam.errors import DataFileNotFoundError, DataFormatError
 from jaxslam.io._text import iter_lines, parse_floats
 
-__all__ = ["CarmenLog", "read_carmen", "beam_angles", "scans_to_points"]
+__all__ = ["CarmenLog", "read_carmen", "beam_angles", "scans_to_points", "laser_mount"]
 
 
 @dataclass(frozen=True)
@@ -136,9 +136,10 @@ def read_carmen(path: str | Path, max_scans: int | None = None) -> CarmenLog:
 
 
 def scans_to_points(
-    log: CarmenLog, max_range: float = 40.0, min_range: float = 0.05
+    log: CarmenLog, max_range: float = 40.0, min_range: float = 0.05, mount=None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Scans as padded 2D point sets in the laser frame.
+    """Scans as padded 2D point sets in the laser frame, or with ``mount`` (the laser's pose
+    ``[x, y, theta]`` in the robot frame, :func:`laser_mount`) in the robot frame.
 
     Returns:
         points: (S, N, 2) float64, metres (invalid beams are zeros).
@@ -146,7 +147,26 @@ def scans_to_points(
     """
     r = log.ranges
     mask = (r > min_range) & (r < max_range)
-    c, s = np.cos(log.angles), np.sin(log.angles)
+    a = log.angles if mount is None else log.angles + float(mount[2])
+    c, s = np.cos(a), np.sin(a)
     pts = np.stack([r * c, r * s], axis=-1)
+    if mount is not None:
+        pts = pts + np.asarray(mount, np.float64)[:2]
     pts = np.where(mask[..., None], pts, 0.0)
     return pts, mask
+
+
+def laser_mount(log: CarmenLog, tolerance: float = 1e-4) -> np.ndarray | None:
+    """The laser's pose ``[x, y, theta]`` in the robot frame, from the FLASER lines' laser and
+    odometry poses, when it is the same on every line (within ``tolerance``, m and rad): in a raw
+    log both are wheel odometry, so their difference is the mounting (FR079's laser sits 4 cm
+    behind the robot's centre). ``None`` when it varies (a corrected log's laser pose is the
+    corrected trajectory, its odometry the wheels'). The Freiburg relations are motions of the
+    robot frame."""
+    from jaxslam.geometry import between_poses
+
+    m = between_poses(log.odom, log.poses)
+    mid = np.median(m, 0)
+    dev = np.abs(m - mid)
+    dev[:, 2] = np.abs(np.arctan2(np.sin(dev[:, 2]), np.cos(dev[:, 2])))
+    return mid if np.all(dev <= tolerance) else None

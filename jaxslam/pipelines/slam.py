@@ -77,7 +77,16 @@ class SlamConfig:
         odometry_sigma: (x, y, theta) sigma of a front-end edge (m, m, rad).
         loop_sigma: (x, y, theta) sigma of a loop edge.
         loop, descriptor: settings of the windowed search and of the Scan Context candidates.
-        kernel, kernel_k: robust kernel of loop edges (``jaxslam.posegraph.robust``).
+            The windowed search refuses matches that fit as well slid 0.5-1 m
+            (``LoopConfig.max_slide`` 0.9): on the whole raw logs the solved graph left 188
+            of Intel's 1,558 accepted loops (DCS at 10) and 94 of FR079's 712 (at 1) more
+            than 0.3 m off, and the slide test refuses 152 of those (79) for 153 (8) of the
+            rest.
+        kernel, kernel_k: robust kernel of loop edges (``jaxslam.posegraph.robust``). DCS at
+            3: loops found late, when the estimate has drifted 1-2 m, weigh little at 1 and
+            the graph stays in the drifted state (whole raw logs, with the slide test:
+            relations error Intel 0.084 / 0.031 / 0.034 m at 1 / 3 / 10, FR079 0.041 /
+            0.042 / 0.046 m).
         map_resolution, map_range: occupancy grid cell (m) and beam range used (m).
     """
 
@@ -93,13 +102,13 @@ class SlamConfig:
             matcher=CorrelativeConfig(refine_iterations=20)
         )
     )
-    loop: LoopConfig = field(default_factory=LoopConfig)
+    loop: LoopConfig = field(default_factory=lambda: LoopConfig(max_slide=0.9))
     descriptor: DescriptorLoopConfig = field(default_factory=DescriptorLoopConfig)
     prior_weights: tuple[float, float] = (0.5, 0.5)
     odometry_sigma: tuple[float, float, float] = (0.02, 0.02, 0.005)
     loop_sigma: tuple[float, float, float] = (0.05, 0.05, 0.01)
     kernel: str = "dcs"
-    kernel_k: float = 1.0
+    kernel_k: float = 3.0
     map_resolution: float = 0.05
     map_range: float = 12.0
 
@@ -125,7 +134,9 @@ class SlamResult:
     """What a run produced (host NumPy arrays).
 
     Attributes:
-        poses: (S, 3) optimised laser pose of every scan ``[x, y, theta]``.
+        poses: (S, 3) optimised pose of every scan ``[x, y, theta]``: of the robot frame where
+            the log gives the laser's mounting (:func:`jaxslam.io.carmen.laser_mount`; raw
+            logs), else of the laser.
         frontend_poses: (S, 3) front-end (odometry-frame) poses.
         timestamps: (S,) the log's stamps.
         keyframes: (K,) scan index of each keyframe.
@@ -209,10 +220,15 @@ class IncrementalSlam:
         params: matcher parameters.
         first: ``(points (N, 2), mask (N,), ranges (N,), odometry (3,))`` of the first scan, host
             arrays; ``ranges`` (0 or below ``min_range`` = no return) are what the map integrates.
+        mount: the laser's pose in the frame of the poses estimated (the points' frame; default:
+            the same frame): the map casts the ranges from the keyframe poses composed with it.
     """
 
-    def __init__(self, config: SlamConfig, fcfg: frontend.FrontEndConfig, params, first):
+    def __init__(
+        self, config: SlamConfig, fcfg: frontend.FrontEndConfig, params, first, mount=None
+    ):
         self.config, self.fcfg, self.params = config, fcfg, params
+        self.mount = None if mount is None else np.asarray(mount, np.float64).reshape(3)
         wt, wr = (jnp.asarray(w, params.prior_translation.dtype) for w in config.prior_weights)
         self.fe_params = params._replace(prior_translation=wt, prior_rotation=wr)
         pts, mask, ranges, odo = (np.asarray(v) for v in first)
@@ -350,6 +366,8 @@ class IncrementalSlam:
         from jaxslam.mapping.occupancy import OccupancyConfig, grid_bounds, occupancy_grid
 
         res, rng = self.config.map_resolution, self.config.map_range
+        if self.mount is not None:  # the rays start at the laser
+            estimates = compose_poses(estimates, self.mount)
         origin, w, h = grid_bounds(estimates, None, res, margin=rng)
         cfg = OccupancyConfig(resolution=res, width=w, height=h, max_range=rng)
         valid = ranges > self.config.min_range
@@ -409,13 +427,21 @@ class SlamPipeline:
         self.build_map = build_map
         self.should_stop = should_stop
         self.params = CorrelativeParams.default(jnp.float64)
+        from jaxslam.io.carmen import laser_mount
+
+        # the robot frame is estimated where the log gives the laser's mounting (raw logs): the
+        # wheel odometry and the benchmark relations are motions of that frame
+        m = laser_mount(log)
+        self.mount = None if m is None or not np.any(m) else m
 
     # -- named steps -------------------------------------------------------------------------
     def _inputs(self):
         from jaxslam.io.carmen import scans_to_points
 
         cfg = self.config
-        pts, mask = scans_to_points(self.log, max_range=cfg.max_range, min_range=cfg.min_range)
+        pts, mask = scans_to_points(
+            self.log, max_range=cfg.max_range, min_range=cfg.min_range, mount=self.mount
+        )
         odo = self.log.odom if cfg.odometry == "wheel" else np.zeros_like(self.log.odom)
         return pts, mask, odo
 
@@ -427,7 +453,8 @@ class SlamPipeline:
         ranges = self.log.ranges
         S = mask.shape[0]
         X = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
-        core = IncrementalSlam(cfg, fcfg, self.params, (pts[0], mask[0], ranges[0], odo[0]))
+        first = (pts[0], mask[0], ranges[0], odo[0])
+        core = IncrementalSlam(cfg, fcfg, self.params, first, mount=self.mount)
         C = cfg.chunk
         compile_s = 0.0
         interrupted = False

@@ -59,6 +59,10 @@ class LoopConfig:
             place's other half when it passes the other way.
         batch: candidates per vmapped call (static shape).
         min_score: verification threshold on the refined match score.
+        max_slide: a match is refused when its ``slide`` (:class:`PairMatches`: the best score
+            of the match shifted by 0.5 or 1 m over its own) reaches this (``inf``: no test).
+            A scan that fits as well slid along a corridor does not fix its along-axis
+            offset, and as a full loop edge it pulls the graph along the corridor.
         inlier_distance: a scan point within this distance (m) of the submap after alignment is
             an inlier (the fitness and RMSE of :func:`match_pairs`).
         visible_fitness: count the fitness of :func:`match_pairs` over the points the other
@@ -89,6 +93,7 @@ class LoopConfig:
     max_turn: float = float(np.pi)
     batch: int = 16
     min_score: float = 0.55
+    max_slide: float = float("inf")
     inlier_distance: float = 0.1
     visible_fitness: bool = False
 
@@ -333,15 +338,17 @@ def match_candidates(
 
     Returns:
         list of ``(query, candidate, relative pose candidate->query (3,), score)`` of the pairs
-        whose refined score passes ``min_score``; and the number of pairs tried.
+        whose refined score passes ``min_score`` and whose slide stays below ``max_slide``; and
+        the number of pairs tried.
     """
     if not pairs:
         return [], 0
     res = match_pairs(pairs, estimates, key_points, key_mask, params, config)
+    ok = (res.score >= config.min_score) & (res.slide < config.max_slide)
     accepted = [
         (int(q), int(c), res.relative[k], float(res.score[k]))
         for k, (q, c) in enumerate(pairs)
-        if res.score[k] >= config.min_score
+        if ok[k]
     ]
     return accepted, len(pairs)
 

@@ -184,3 +184,17 @@ def test_visible_fitness_and_slide_of_a_reverse_pass():
     vcfg = VerifyConfig()
     assert vcfg.max_slide < bare.slide[0] and vis.slide[0] < vcfg.max_slide
     assert _registered(vis, vcfg)[0] and not _registered(bare, vcfg)[0]
+    # the SLAM loop stage (match_candidates, windows on the estimates): with the slide test the
+    # bare corridor's match is refused on its slide alone, the featured one is kept; without it
+    # both pass (the score bound is off here)
+    from jaxslam.place.windowed import match_candidates
+
+    slam = replace(cfg, visible_fitness=True, min_score=0.0, max_slide=0.9)
+    bare_poses = poses + [20.0, 0.0, 0.0]
+    feat_pts, feat_mask = scans(_corridor(True), poses)
+    kept = match_candidates([(5, 2)], poses, feat_pts, feat_mask, params, slam)
+    refused = match_candidates([(5, 2)], bare_poses, pts, mask, params, slam)
+    assert len(kept[0]) == 1 and kept[1] == 1 and refused == ([], 1)
+    no_test = replace(slam, max_slide=float("inf"))
+    assert len(match_candidates([(5, 2)], bare_poses, pts, mask, params, no_test)[0]) == 1
+    np.testing.assert_allclose(kept[0][0][2][:2], truth[:2], atol=0.1)
