@@ -164,40 +164,51 @@ def loop_candidates(
     return out
 
 
-@partial(jax.jit, static_argnames=("config",))
+def _fitness(pose, p, m, sp, sm, spose, config: LoopConfig):
+    """Fitness, inlier RMSE, back fitness and overlap of scan ``p`` (mask ``m``, laser frame)
+    placed at ``pose`` against the submap ``sp`` / ``sm`` (world frame) of scans at ``spose``."""
+    # as Open3D's evaluate_registration: nearest submap point of every aligned scan point
+    # (brute force: a submap is a few thousand points)
+    cs, sn = jnp.cos(pose[2]), jnp.sin(pose[2])
+    w = p @ jnp.stack([jnp.stack([cs, sn]), jnp.stack([-sn, cs])]) + pose[:2]
+    D2 = jnp.sum((w[:, None, :] - sp[None, :, :]) ** 2, -1)
+    d2 = jnp.min(jnp.where(sm[None, :], D2, jnp.inf), 1)
+    tau2 = config.inlier_distance**2
+    q_pts, s_pts = m, sm
+    if config.visible_fitness:
+        S = spose.shape[0]
+        blocks = sp.reshape(S, -1, 2)
+        bmask = sm.reshape(S, -1)
+
+        def seen_q(pose_k, blk, bm):  # query points scan k of the submap could see
+            return seen_by(_to_frame(pose_k, w), _to_frame(pose_k, blk), bm)
+
+        q_pts = m & jnp.any(jax.vmap(seen_q)(spose, blocks, bmask), 0)
+        s_pts = sm & seen_by(_to_frame(pose, sp), p, m)
+    inl = q_pts & (d2 < tau2)
+    n_in = jnp.sum(inl)
+    fitness = n_in / jnp.maximum(jnp.sum(q_pts), 1)
+    rmse = jnp.sqrt(jnp.sum(jnp.where(inl, d2, 0.0)) / jnp.maximum(n_in, 1))
+    # the other way: submap points explained by the aligned scan (a scan that sees only part
+    # of a place fits inside a look-alike, the look-alike's other walls do not fit the scan)
+    d2r = jnp.min(jnp.where(m[:, None], D2, jnp.inf), 0)
+    back = jnp.sum(s_pts & (d2r < tau2)) / jnp.maximum(jnp.sum(s_pts), 1)
+    overlap = jnp.sum(q_pts) / jnp.maximum(jnp.sum(m), 1)
+    return fitness, rmse, back, overlap
+
+
+@partial(jax.jit, static_argnames=("config", "fitness"))
 def _match_batch(
-    sub_pts, sub_mask, sub_poses, centers, pts, mask, priors, params, config: LoopConfig
-):
+    sub_pts, sub_mask, sub_poses, centers, pts, mask, priors, params, config: LoopConfig,
+    fitness: bool = True,
+):  # fmt: skip
     def one(sp, sm, spose, c, p, m, pr):
         grid = likelihood_grid(sp, sm, c, params, config.matcher)
         res = correlative_match(grid, p, m, pr, params, config.matcher)
-        # fitness / inlier RMSE as Open3D's evaluate_registration: nearest submap point of every
-        # aligned scan point (brute force: a submap is a few thousand points)
-        cs, sn = jnp.cos(res.pose[2]), jnp.sin(res.pose[2])
-        w = p @ jnp.stack([jnp.stack([cs, sn]), jnp.stack([-sn, cs])]) + res.pose[:2]
-        D2 = jnp.sum((w[:, None, :] - sp[None, :, :]) ** 2, -1)
-        d2 = jnp.min(jnp.where(sm[None, :], D2, jnp.inf), 1)
-        tau2 = config.inlier_distance**2
-        q_pts, s_pts = m, sm
-        if config.visible_fitness:
-            S = spose.shape[0]
-            blocks = sp.reshape(S, -1, 2)
-            bmask = sm.reshape(S, -1)
-
-            def seen_q(pose_k, blk, bm):  # query points scan k of the submap could see
-                return seen_by(_to_frame(pose_k, w), _to_frame(pose_k, blk), bm)
-
-            q_pts = m & jnp.any(jax.vmap(seen_q)(spose, blocks, bmask), 0)
-            s_pts = sm & seen_by(_to_frame(res.pose, sp), p, m)
-        inl = q_pts & (d2 < tau2)
-        n_in = jnp.sum(inl)
-        fitness = n_in / jnp.maximum(jnp.sum(q_pts), 1)
-        rmse = jnp.sqrt(jnp.sum(jnp.where(inl, d2, 0.0)) / jnp.maximum(n_in, 1))
-        # the other way: submap points explained by the aligned scan (a scan that sees only part
-        # of a place fits inside a look-alike, the look-alike's other walls do not fit the scan)
-        d2r = jnp.min(jnp.where(m[:, None], D2, jnp.inf), 0)
-        back = jnp.sum(s_pts & (d2r < tau2)) / jnp.maximum(jnp.sum(s_pts), 1)
-        overlap = jnp.sum(q_pts) / jnp.maximum(jnp.sum(m), 1)
+        if fitness:
+            fit = _fitness(res.pose, p, m, sp, sm, spose, config)
+        else:  # the score and the slide only (the SLAM loop stage): the brute-force distances
+            fit = (jnp.full((), jnp.nan, p.dtype),) * 4  # cost most of a 360-beam match
         # the best score of the match shifted by 0.5 m or 1 m in any of 32 directions, over the
         # match's: near 1 along a corridor, where the scan fits anywhere along the axis
         a = jnp.arange(32) * (2 * jnp.pi / 32)
@@ -210,7 +221,7 @@ def _match_batch(
         # the direction of the best shift in the query's frame: a corridor's axis
         axis = jnp.take(jnp.concatenate([a, a]), jnp.argmax(shifted)).astype(p.dtype) - res.pose[2]
         axis = jnp.arctan2(jnp.sin(axis), jnp.cos(axis))
-        return res.pose, res.score, fitness, rmse, back, overlap, slide, axis
+        return res.pose, res.score, *fit, slide, axis
 
     return jax.vmap(one)(sub_pts, sub_mask, sub_poses, centers, pts, mask, priors)
 
@@ -259,13 +270,15 @@ def match_pairs(
     params: CorrelativeParams,
     config: LoopConfig,
     priors: np.ndarray | None = None,
+    fitness: bool = True,
 ) -> PairMatches:
     """Match the query scan of every ``(query, candidate)`` pair against the candidate's submap.
 
     The submap is keyframes ``candidate +- submap_half`` placed at ``estimates`` (world frame); the
     search window is centred on ``priors`` (P, 3), the query's pose in the candidate's frame
     (default: what ``estimates`` say). No motion prior pulls the match: a loop search must not be
-    drawn to a drifted estimate.
+    drawn to a drifted estimate. Without ``fitness`` the fitness, RMSE, back fitness and overlap
+    are NaN (not computed).
     """
     P = len(pairs)
     dt = np.dtype(params.sigma.dtype)
@@ -317,6 +330,7 @@ def match_pairs(
             jnp.asarray(world_prior, dt),
             params,
             kernel,
+            fitness,
         )
         pose = np.asarray(res[0], float)[:n]
         out[0].append(between_poses(estimates[c[:n]], pose))
@@ -343,7 +357,7 @@ def match_candidates(
     """
     if not pairs:
         return [], 0
-    res = match_pairs(pairs, estimates, key_points, key_mask, params, config)
+    res = match_pairs(pairs, estimates, key_points, key_mask, params, config, fitness=False)
     ok = (res.score >= config.min_score) & (res.slide < config.max_slide)
     accepted = [
         (int(q), int(c), res.relative[k], float(res.score[k]))

@@ -198,3 +198,10 @@ def test_visible_fitness_and_slide_of_a_reverse_pass():
     no_test = replace(slam, max_slide=float("inf"))
     assert len(match_candidates([(5, 2)], bare_poses, pts, mask, params, no_test)[0]) == 1
     np.testing.assert_allclose(kept[0][0][2][:2], truth[:2], atol=0.1)
+    # without the fitness (what match_candidates asks for) the match itself is the same
+    lean = match_pairs([(5, 2)], poses, feat_pts, feat_mask, params, slam, priors=prior,
+                       fitness=False)  # fmt: skip
+    full = match_pairs([(5, 2)], poses, feat_pts, feat_mask, params, slam, priors=prior)
+    for name in ("relative", "score", "slide", "slide_axis"):
+        np.testing.assert_array_equal(getattr(lean, name), getattr(full, name))
+    assert np.isnan(lean.fitness).all() and np.isfinite(full.fitness).all()
