@@ -73,3 +73,19 @@ def test_config_validation():
         CorrelativeConfig(resolution=0.0)
     with pytest.raises(ConfigError):
         CorrelativeConfig(coarse_factor=0)
+
+
+def test_coarse_grid_is_the_sliding_maximum():
+    """The coarse level is the maximum of the field over the ``c x c`` cells towards +x, +y
+    (zero past the border), as a NumPy sliding window computes it."""
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-0.6, 0.6, (40, 2))
+    for c in (1, 4, 6):
+        cfg = CorrelativeConfig(resolution=0.05, grid_size=32, coarse_factor=c, blur_radius=2)
+        g = likelihood_grid(
+            jnp.asarray(pts), jnp.ones(40, bool), jnp.zeros(2), CorrelativeParams.default(), cfg
+        )
+        v = np.pad(np.asarray(g.values), ((0, c - 1), (0, c - 1)))
+        ref = np.lib.stride_tricks.sliding_window_view(v, (c, c)).max((-1, -2))
+        np.testing.assert_array_equal(np.asarray(g.coarse), ref)
+        assert np.asarray(g.values).max() > 0.1  # the points fall on the grid
