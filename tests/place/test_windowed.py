@@ -158,10 +158,10 @@ def test_visible_fitness_and_slide_of_a_reverse_pass():
     )  # the verification's field (jaxslam.place.verify.VerifyConfig)
     truth = np.array([0.5, 0.1, np.pi - 0.05])  # the query in the frame of scan 2 (x = 6)
     prior = (truth + [0.15, -0.1, np.radians(2.0)])[None]
-    pts, mask = scans(_corridor(True), poses)
-    plain = match_pairs([(5, 2)], poses, pts, mask, params, cfg, priors=prior)
-    vis = match_pairs([(5, 2)], poses, pts, mask, params, replace(cfg, visible_fitness=True),
-                      priors=prior)  # fmt: skip
+    feat_pts, feat_mask = scans(_corridor(True), poses)
+    plain = match_pairs([(5, 2)], poses, feat_pts, feat_mask, params, cfg, priors=prior)
+    vis = match_pairs([(5, 2)], poses, feat_pts, feat_mask, params,
+                      replace(cfg, visible_fitness=True), priors=prior)  # fmt: skip
     # near the truth, not slid along the corridor (the field of bare returns is bumpy along the
     # walls seen at grazing angles, see jaxslam.place.verify._densify: the best score here lies
     # 6 cm and 3 degrees off the truth, measured on a grid of poses)
@@ -191,7 +191,6 @@ def test_visible_fitness_and_slide_of_a_reverse_pass():
 
     slam = replace(cfg, visible_fitness=True, min_score=0.0, max_slide=0.9)
     bare_poses = poses + [20.0, 0.0, 0.0]
-    feat_pts, feat_mask = scans(_corridor(True), poses)
     kept = match_candidates([(5, 2)], poses, feat_pts, feat_mask, params, slam)
     refused = match_candidates([(5, 2)], bare_poses, pts, mask, params, slam)
     assert len(kept[0]) == 1 and kept[1] == 1 and refused == ([], 1)
