@@ -178,7 +178,9 @@ def main(argv=None) -> int:
             f"| {r['scans_per_s']:.1f} | {p['trans_m']} | {p['rot_deg']} | {p['realtime']:.1f} |"
         )
     if not args.quick and not args.no_corrected:
-        _corrected_table(tuple(args.backends.split(",")))
+        _corrected_table(
+            tuple(args.backends.split(",")), args.logs.split(","), args.modes.split(",")
+        )
     intel = next(r for r in runs if r["log"] == "intel")
     print(
         json.dumps(

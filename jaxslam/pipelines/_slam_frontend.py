@@ -3,23 +3,30 @@
 The local map is the scans of the last ``keyframes`` keyframes (world frame, a ring buffer of
 points); its likelihood grid is rebuilt only when a keyframe is added (``lax.cond``), centred on it.
 The prior of each match is the wheel-odometry increment when the log has it, else the last motion
-(constant velocity).
+(constant velocity). With ``polish_scale`` > 0 the matched pose is refined again on a second field
+of the same map smoothed ``polish_scale`` times as much (a sharper one): the wide field's basin
+finds the match, the sharp one places it (raw Intel / FR079, whole logs with loops: relations error
+0.0309 -> 0.0210 m and 0.0438 -> 0.0363 m at 0.4; the sharp field alone loses Intel's front end).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from jaxslam.errors import ConfigError
 from jaxslam.registration.correlative import (
     CorrelativeConfig,
     CorrelativeParams,
     LikelihoodGrid,
     correlative_match,
     likelihood_grid,
+    match_score,
+    refine_pose,
 )
 
 __all__ = [
@@ -38,6 +45,13 @@ class FrontEndConfig:
         keyframes: keyframes kept in the local map.
         key_distance, key_angle: motion since the last keyframe that makes a new one (m, rad).
         use_odometry: wheel odometry as the prior (else constant velocity).
+        polish_scale: the polishing field's smoothing as a fraction of ``params.sigma`` (0 = no
+            polish; gradients reach ``sigma`` through both fields).
+        polish_iterations: Levenberg-Marquardt steps on the polishing field.
+        polish_max_shift: a polished pose this far (m) or farther from the match is dropped
+            (the match kept). Corrected CSAIL with noisy odometry: without the test a few
+            polishes jump, front-end ATE 0.77 m and 2 of 18 loops wrong; with it (one cell,
+            0.05 m) 0.38 m and 35 of 35 right.
     """
 
     matcher: CorrelativeConfig = field(default_factory=CorrelativeConfig)
@@ -46,6 +60,31 @@ class FrontEndConfig:
     key_distance: float = 0.2
     key_angle: float = 0.15
     use_odometry: bool = True
+    polish_scale: float = 0.0
+    polish_iterations: int = 10
+    polish_max_shift: float = 0.05
+
+    def __post_init__(self):
+        if not 0.0 <= self.polish_scale <= 1.0 or self.polish_iterations < 0:
+            raise ConfigError(
+                f"polish_scale must be in [0, 1] and polish_iterations >= 0, got "
+                f"{self.polish_scale}, {self.polish_iterations}"
+            )
+        if not self.polish_max_shift > 0:
+            raise ConfigError(f"polish_max_shift must be > 0, got {self.polish_max_shift}")
+
+
+def _polish_params(params: CorrelativeParams, config: FrontEndConfig) -> CorrelativeParams:
+    return params._replace(sigma=params.sigma * config.polish_scale)
+
+
+def _grids(pts, msk, center, params, config: FrontEndConfig):
+    """The search field and, when polishing, the sharp field (no coarse level: ``c`` = 1)."""
+    grid = likelihood_grid(pts, msk, center, params, config.matcher)
+    if config.polish_scale <= 0:
+        return grid, None
+    sharp = dataclasses.replace(config.matcher, coarse_factor=1)
+    return grid, likelihood_grid(pts, msk, center, _polish_params(params, config), sharp)
 
 
 def _compose(a, b):
@@ -71,7 +110,8 @@ def _place(pose, pts):
 
 
 class FrontEndState(NamedTuple):
-    """Carried state: laser pose (odometry frame), last motion and odometry, local map, its grid."""
+    """Carried state: laser pose (odometry frame), last motion and odometry, local map, its grid
+    (and its sharp grid when the config polishes, else ``None``)."""
 
     pose: jax.Array
     velocity: jax.Array
@@ -81,6 +121,7 @@ class FrontEndState(NamedTuple):
     map_mask: jax.Array
     slot: jax.Array
     grid: LikelihoodGrid
+    polish: LikelihoodGrid | None = None
 
 
 class FrontEndInputs(NamedTuple):
@@ -106,9 +147,9 @@ def init(config: FrontEndConfig, params: CorrelativeParams, first: FrontEndInput
     zero = jnp.zeros(3, dtype)
     pts = jnp.zeros((K * N, 2), dtype).at[:N].set(first.points)
     msk = jnp.zeros((K * N,), bool).at[:N].set(first.mask)
-    grid = likelihood_grid(pts, msk, zero[:2], params, config.matcher)
+    grid, polish = _grids(pts, msk, zero[:2], params, config)
     return FrontEndState(
-        zero, zero, first.odometry, zero, pts, msk, jnp.asarray(1, jnp.int32), grid
+        zero, zero, first.odometry, zero, pts, msk, jnp.asarray(1, jnp.int32), grid, polish
     )
 
 
@@ -122,7 +163,15 @@ def step(
     )
     prior = _compose(state.pose, motion)
     m = correlative_match(state.grid, inputs.points, inputs.mask, prior, params, config.matcher)
-    pose = m.pose
+    pose, score = m.pose, m.score
+    if config.polish_scale > 0:
+        mc = dataclasses.replace(config.matcher, refine_iterations=config.polish_iterations)
+        pp = _polish_params(params, config)
+        pol = refine_pose(state.polish, inputs.points, inputs.mask, pose, pp, mc, prior)
+        # a polish that travels a cell or more has left the match's basin: keep the match
+        ok = jnp.hypot(pol[0] - pose[0], pol[1] - pose[1]) < config.polish_max_shift
+        pose = jnp.where(ok, pol, pose)
+        score = match_score(state.grid, inputs.points, inputs.mask, pose, config.matcher)
     since = _between(state.key_pose, pose)
     key = (jnp.hypot(since[0], since[1]) > config.key_distance) | (
         jnp.abs(since[2]) > config.key_angle
@@ -133,17 +182,17 @@ def step(
         zero = jnp.zeros((), s.slot.dtype)
         pts = jax.lax.dynamic_update_slice(s.map_points, _place(pose, inputs.points), (start, zero))
         msk = jax.lax.dynamic_update_slice(s.map_mask, inputs.mask, (start,))
-        grid = likelihood_grid(pts, msk, pose[:2], params, config.matcher)
-        return pts, msk, (s.slot + 1) % config.keyframes, grid, pose
+        grid, polish = _grids(pts, msk, pose[:2], params, config)
+        return pts, msk, (s.slot + 1) % config.keyframes, grid, polish, pose
 
     def keep(s):
-        return s.map_points, s.map_mask, s.slot, s.grid, s.key_pose
+        return s.map_points, s.map_mask, s.slot, s.grid, s.polish, s.key_pose
 
-    pts, msk, slot, grid, key_pose = jax.lax.cond(key, add, keep, state)
+    pts, msk, slot, grid, polish, key_pose = jax.lax.cond(key, add, keep, state)
     new = FrontEndState(
-        pose, _between(state.pose, pose), inputs.odometry, key_pose, pts, msk, slot, grid
+        pose, _between(state.pose, pose), inputs.odometry, key_pose, pts, msk, slot, grid, polish
     )
-    return new, FrontEndInfo(pose, m.score, key)
+    return new, FrontEndInfo(pose, score, key)
 
 
 def run(

@@ -10,6 +10,7 @@ optimised keyframe poses -> metrics (relations error, ATE) where references exis
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -74,6 +75,12 @@ class SlamConfig:
             on widely spaced scans (the subsampled corrected logs, ~1 m apart) a corridor's
             along-axis shift costs the score little, and a stronger prior (3, 3) keeps the match
             on a wheel prior (ACES, noisy odometry: ATE 1.74 m -> 0.77 m without loops).
+        frontend: the front end (:class:`FrontEndConfig`; its ``beams`` and ``use_odometry`` are
+            set per log). Each match is refined 10 steps on the search field (sigma 0.05 m),
+            then polished 10 steps on a field 0.4 times as smooth (0.02 m), a polish that moves
+            the pose a cell or more dropped: whole raw logs with the loop search, relations
+            error Intel 0.0309 -> 0.0210 m, FR079 0.0438 -> 0.0363 m (20 steps on the search
+            field alone before); the sharp field alone loses Intel's front end.
         odometry_sigma: (x, y, theta) sigma of a front-end edge (m, m, rad).
         loop_sigma: (x, y, theta) sigma of a loop edge.
         loop, descriptor: settings of the windowed search and of the Scan Context candidates.
@@ -99,7 +106,7 @@ class SlamConfig:
     optimize_every: int = 200
     frontend: frontend.FrontEndConfig = field(
         default_factory=lambda: frontend.FrontEndConfig(
-            matcher=CorrelativeConfig(refine_iterations=20)
+            matcher=CorrelativeConfig(refine_iterations=10), polish_scale=0.4, polish_iterations=10
         )
     )
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(max_slide=0.9))
@@ -384,14 +391,8 @@ class IncrementalSlam:
 
 def frontend_config(config: SlamConfig, beams: int) -> frontend.FrontEndConfig:
     """The front end's static configuration for scans of ``beams`` beams."""
-    fc = config.frontend
-    return frontend.FrontEndConfig(
-        matcher=fc.matcher,
-        beams=beams,
-        keyframes=fc.keyframes,
-        key_distance=fc.key_distance,
-        key_angle=fc.key_angle,
-        use_odometry=config.odometry == "wheel",
+    return dataclasses.replace(
+        config.frontend, beams=beams, use_odometry=config.odometry == "wheel"
     )
 
 

@@ -42,11 +42,37 @@ def test_intel_prefix_relations_error(intel_run):
     assert np.all(np.isfinite(res.poses))
 
 
+def test_polish_on_the_sharp_field_lowers_the_relations_error(intel, intel_run):
+    """The same prefix without the front end's polish (20 steps on the search field alone, the
+    configuration before it): measured 0.0292 m / 0.225 deg against the polished 0.0163 m /
+    0.171 deg on these 93 relations."""
+    import dataclasses
+
+    from jaxslam.registration.correlative import CorrelativeConfig
+
+    log, rel = intel
+    base = SlamConfig()
+    fe = dataclasses.replace(
+        base.frontend, polish_scale=0.0, matcher=CorrelativeConfig(refine_iterations=20)
+    )
+    off = run_slam(log, dataclasses.replace(base, frontend=fe), relations=rel, build_map=False)
+    s, s_off = intel_run.summary(), off.summary()
+    assert s["relations_used"] == s_off["relations_used"] > 80
+    assert s["relations_trans_m"] < 0.8 * s_off["relations_trans_m"]
+    assert s["relations_rot_deg"] < s_off["relations_rot_deg"]
+
+
 def test_config_errors():
     with pytest.raises(ConfigError):
         SlamConfig(odometry="imu")
     with pytest.raises(ConfigError):
         SlamConfig(backend="ceres")
+    from jaxslam.pipelines._slam_frontend import FrontEndConfig
+
+    with pytest.raises(ConfigError, match="polish_scale"):
+        FrontEndConfig(polish_scale=1.5)
+    with pytest.raises(ConfigError, match="polish_max_shift"):
+        FrontEndConfig(polish_max_shift=0.0)
 
 
 def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctrl_c_at_update):

@@ -1,6 +1,6 @@
 """Gradients of a SLAM front-end loss through a whole ``lax.scan`` of the front end, against
-central finite differences: the matcher's smoothing (``sigma``), squashing (``gain``) and the
-motion prior's weights are differentiable parameters."""
+central finite differences: the matcher's smoothing (``sigma``, which also sets the polishing
+field's), squashing (``gain``) and the motion prior's weights are differentiable parameters."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def test_front_end_loss_gradient_matches_finite_differences(data_file):
             grid_size=256, linear_window=0.2, angular_window=math.radians(4.0),
             angular_step=math.radians(1.0), refine_iterations=8,
         ),
-        beams=log.ranges.shape[1], keyframes=4,
+        beams=log.ranges.shape[1], keyframes=4, polish_scale=0.4, polish_iterations=4,
     )  # fmt: skip
     X = frontend.FrontEndInputs(jnp.asarray(pts), jnp.asarray(mask), jnp.asarray(odo))
     base = CorrelativeParams.default(jnp.float64)._replace(
