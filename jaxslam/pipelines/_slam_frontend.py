@@ -23,7 +23,7 @@ from jaxslam.registration.correlative import (
     CorrelativeConfig,
     CorrelativeParams,
     LikelihoodGrid,
-    correlative_match,
+    correlative_search,
     likelihood_grid,
     match_score,
     refine_pose,
@@ -79,12 +79,14 @@ def _polish_params(params: CorrelativeParams, config: FrontEndConfig) -> Correla
 
 
 def _grids(pts, msk, center, params, config: FrontEndConfig):
-    """The search field and, when polishing, the sharp field (no coarse level: ``c`` = 1)."""
+    """The search field and, when polishing, the sharp field's values (same centre, so the
+    same origin; its coarse level is never built)."""
     grid = likelihood_grid(pts, msk, center, params, config.matcher)
     if config.polish_scale <= 0:
         return grid, None
-    sharp = dataclasses.replace(config.matcher, coarse_factor=1)
-    return grid, likelihood_grid(pts, msk, center, _polish_params(params, config), sharp)
+    return grid, likelihood_grid(
+        pts, msk, center, _polish_params(params, config), config.matcher
+    ).values
 
 
 def _compose(a, b):
@@ -111,7 +113,7 @@ def _place(pose, pts):
 
 class FrontEndState(NamedTuple):
     """Carried state: laser pose (odometry frame), last motion and odometry, local map, its grid
-    (and its sharp grid when the config polishes, else ``None``)."""
+    (and the sharp field's values when the config polishes, else ``None``)."""
 
     pose: jax.Array
     velocity: jax.Array
@@ -121,7 +123,7 @@ class FrontEndState(NamedTuple):
     map_mask: jax.Array
     slot: jax.Array
     grid: LikelihoodGrid
-    polish: LikelihoodGrid | None = None
+    polish: jax.Array | None = None
 
 
 class FrontEndInputs(NamedTuple):
@@ -162,16 +164,18 @@ def step(
         _between(state.last_odometry, inputs.odometry) if config.use_odometry else state.velocity
     )
     prior = _compose(state.pose, motion)
-    m = correlative_match(state.grid, inputs.points, inputs.mask, prior, params, config.matcher)
-    pose, score = m.pose, m.score
+    # correlative_match's steps, with the polish before the score
+    g, pts, msk, mc = state.grid, inputs.points, inputs.mask, config.matcher
+    search_pose, _ = correlative_search(g, pts, msk, prior, mc, params)
+    pose = refine_pose(g, pts, msk, search_pose, params, mc, prior)
     if config.polish_scale > 0:
-        mc = dataclasses.replace(config.matcher, refine_iterations=config.polish_iterations)
-        pp = _polish_params(params, config)
-        pol = refine_pose(state.polish, inputs.points, inputs.mask, pose, pp, mc, prior)
+        sharp = LikelihoodGrid(state.polish, state.polish, g.origin)  # no coarse level needed
+        pc = dataclasses.replace(mc, refine_iterations=config.polish_iterations)
+        pol = refine_pose(sharp, pts, msk, pose, _polish_params(params, config), pc, prior)
         # a polish that travels a cell or more has left the match's basin: keep the match
         ok = jnp.hypot(pol[0] - pose[0], pol[1] - pose[1]) < config.polish_max_shift
         pose = jnp.where(ok, pol, pose)
-        score = match_score(state.grid, inputs.points, inputs.mask, pose, config.matcher)
+    score = match_score(g, pts, msk, pose, mc)
     since = _between(state.key_pose, pose)
     key = (jnp.hypot(since[0], since[1]) > config.key_distance) | (
         jnp.abs(since[2]) > config.key_angle
