@@ -7,6 +7,10 @@ The prior of each match is the wheel-odometry increment when the log has it, els
 of the same map smoothed ``polish_scale`` times as much (a sharper one): the wide field's basin
 finds the match, the sharp one places it (raw Intel / FR079, whole logs with loops: relations error
 0.0309 -> 0.0210 m and 0.0438 -> 0.0363 m at 0.4; the sharp field alone loses Intel's front end).
+With ``search_margin`` each scan is also refined from the prior alone, and the search's pose is
+taken only when it scores clearly better (``search_gate``: the search skipped when that
+refinement stayed near the prior): a corridor's along-axis slide for a hair's better score is
+not taken, and does not enter the local map.
 """
 
 from __future__ import annotations
@@ -52,6 +56,15 @@ class FrontEndConfig:
             (the match kept). Corrected CSAIL with noisy odometry: without the test a few
             polishes jump, front-end ATE 0.77 m and 2 of 18 loops wrong; with it (one cell,
             0.05 m) 0.38 m and 35 of 35 right.
+        search_margin: when set, each scan is also refined from the prior alone, and the
+            search's pose replaces that one only when its match score is higher by more than
+            this. A search that slides a scan a few centimetres along a corridor for a
+            hair's better score is not taken, and a local map built from such slides fails
+            (whole raw Intel at prior weights 0.499 / 0.5 / 0.501: 0.0235 / 0.0210 /
+            0.0607 m without it, 0.0198 / 0.0207 / 0.0199 m at 0.01).
+        search_gate: ``(metres, radians)``: with ``search_margin``, the search is skipped
+            when the refinement from the prior moved the pose less than both (the prior's
+            basin holds; Intel's first 1,000 scans: front end 2.3 -> 2.0 ms a scan).
     """
 
     matcher: CorrelativeConfig = field(default_factory=CorrelativeConfig)
@@ -63,12 +76,25 @@ class FrontEndConfig:
     polish_scale: float = 0.0
     polish_iterations: int = 10
     polish_max_shift: float = 0.05
+    search_gate: tuple[float, float] | None = None
+    search_margin: float | None = None
 
     def __post_init__(self):
         if not 0.0 <= self.polish_scale <= 1.0 or self.polish_iterations < 0:
             raise ConfigError(
                 f"polish_scale must be in [0, 1] and polish_iterations >= 0, got "
                 f"{self.polish_scale}, {self.polish_iterations}"
+            )
+        if self.search_margin is not None and not self.search_margin >= 0:
+            raise ConfigError(f"search_margin must be None or >= 0, got {self.search_margin}")
+        if self.search_gate is not None and (
+            self.search_margin is None
+            or len(self.search_gate) != 2
+            or not all(g >= 0 for g in self.search_gate)
+        ):
+            raise ConfigError(
+                "search_gate must be None or (metres, radians) >= 0, and needs search_margin;"
+                f" got {self.search_gate} with search_margin {self.search_margin}"
             )
         if not self.polish_max_shift > 0:
             raise ConfigError(f"polish_max_shift must be > 0, got {self.polish_max_shift}")
@@ -166,8 +192,29 @@ def step(
     prior = _compose(state.pose, motion)
     # correlative_match's steps, with the polish before the score
     g, pts, msk, mc = state.grid, inputs.points, inputs.mask, config.matcher
-    search_pose, _ = correlative_search(g, pts, msk, prior, mc, params)
-    pose = refine_pose(g, pts, msk, search_pose, params, mc, prior)
+
+    def searched():
+        search_pose, _ = correlative_search(g, pts, msk, prior, mc, params)
+        return refine_pose(g, pts, msk, search_pose, params, mc, prior)
+
+    if config.search_margin is None:
+        pose = searched()
+    else:  # the prior's basin unless the search is clearly better
+        local = refine_pose(g, pts, msk, prior, params, mc, prior)
+
+        def chosen(_):
+            p = searched()
+            gain = match_score(g, pts, msk, p, mc) - match_score(g, pts, msk, local, mc)
+            return jnp.where(gain > config.search_margin, p, local)
+
+        if config.search_gate is None:
+            pose = chosen(None)
+        else:
+            d = local - prior
+            near = (jnp.hypot(d[0], d[1]) < config.search_gate[0]) & (
+                jnp.abs(_wrap(d[2])) < config.search_gate[1]
+            )
+            pose = jax.lax.cond(near, lambda _: local, chosen, None)
     if config.polish_scale > 0:
         sharp = LikelihoodGrid(state.polish, state.polish, g.origin)  # no coarse level needed
         pc = dataclasses.replace(mc, refine_iterations=config.polish_iterations)

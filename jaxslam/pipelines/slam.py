@@ -48,6 +48,7 @@ __all__ = [
     "SlamPipeline",
     "IncrementalSlam",
     "frontend_config",
+    "scan_spacing",
     "run_slam",
     "LOOP_MODES",
 ]
@@ -80,7 +81,12 @@ class SlamConfig:
             then polished 10 steps on a field 0.4 times as smooth (0.02 m), a polish that moves
             the pose a cell or more dropped: whole raw logs with the loop search, relations
             error Intel 0.0309 -> 0.0210 m, FR079 0.0438 -> 0.0363 m (20 steps on the search
-            field alone before); the sharp field alone loses Intel's front end.
+            field alone before); the sharp field alone loses Intel's front end. Each scan is
+            also refined from the prior alone, and the search's pose is taken only when its
+            score is higher by more than 0.01 (``search_margin``; the search skipped when
+            that refinement moved the pose less than 0.02 m and 0.5 degrees): before, a 0.2 %
+            change of a prior weight turned Intel's 0.021 m into 0.061 m (a corridor stretch
+            slid), now 0.0198-0.0207 m over three such weights (see ``sparse_spacing``).
         odometry_sigma: (x, y, theta) sigma of a front-end edge (m, m, rad).
         loop_sigma: (x, y, theta) sigma of a loop edge.
         loop, descriptor: settings of the windowed search and of the Scan Context candidates.
@@ -95,6 +101,12 @@ class SlamConfig:
             relations error Intel 0.084 / 0.031 / 0.034 m at 1 / 3 / 10, FR079 0.041 /
             0.042 / 0.046 m).
         map_resolution, map_range: occupancy grid cell (m) and beam range used (m).
+        sparse_spacing: on a log whose scans lie this far apart or farther (median step of
+            its odometry fields, m) the front end takes every search's pose
+            (``FrontEndConfig.search_margin`` and ``search_gate`` off): there the prior is
+            poor and its basin no guide. The corrected logs, subsampled ~1 m apart, with
+            noisy odometry: margin 0.01 / 0.005 / 0.002 gives ACES ATE 0.319 / 0.314 / 0.202 m
+            with 2 wrong loops (0.215 m, none wrong, without); the raw logs step ~5 cm.
     """
 
     odometry: str = "wheel"
@@ -106,7 +118,11 @@ class SlamConfig:
     optimize_every: int = 200
     frontend: frontend.FrontEndConfig = field(
         default_factory=lambda: frontend.FrontEndConfig(
-            matcher=CorrelativeConfig(refine_iterations=10), polish_scale=0.4, polish_iterations=10
+            matcher=CorrelativeConfig(refine_iterations=10),
+            polish_scale=0.4,
+            polish_iterations=10,
+            search_margin=0.01,
+            search_gate=(0.02, float(np.radians(0.5))),
         )
     )
     loop: LoopConfig = field(default_factory=lambda: LoopConfig(max_slide=0.9))
@@ -118,6 +134,7 @@ class SlamConfig:
     kernel_k: float = 3.0
     map_resolution: float = 0.05
     map_range: float = 12.0
+    sparse_spacing: float = 0.3
 
     def __post_init__(self):
         if self.odometry not in ("wheel", "none"):
@@ -389,11 +406,24 @@ class IncrementalSlam:
         )
 
 
-def frontend_config(config: SlamConfig, beams: int) -> frontend.FrontEndConfig:
-    """The front end's static configuration for scans of ``beams`` beams."""
-    return dataclasses.replace(
-        config.frontend, beams=beams, use_odometry=config.odometry == "wheel"
-    )
+def frontend_config(
+    config: SlamConfig, beams: int, spacing: float = 0.0
+) -> frontend.FrontEndConfig:
+    """The front end's static configuration for scans of ``beams`` beams lying ``spacing``
+    metres apart (median; at ``config.sparse_spacing`` or more every search's pose is taken)."""
+    out = dataclasses.replace(config.frontend, beams=beams, use_odometry=config.odometry == "wheel")
+    if spacing >= config.sparse_spacing:
+        out = dataclasses.replace(out, search_margin=None, search_gate=None)
+    return out
+
+
+def scan_spacing(odometry: np.ndarray) -> float:
+    """Median distance (m) between consecutive poses of ``odometry`` (S, 3); 0 for fewer
+    than two."""
+    o = np.asarray(odometry, np.float64)
+    if o.shape[0] < 2:
+        return 0.0
+    return float(np.median(np.hypot(*np.diff(o[:, :2], axis=0).T)))
 
 
 class SlamPipeline:
@@ -449,7 +479,8 @@ class SlamPipeline:
     def run(self) -> SlamResult:
         t0 = time.perf_counter()
         cfg = self.config
-        fcfg = frontend_config(cfg, self.log.ranges.shape[1])
+        # the log's own odometry fields give the scans' spacing in either mode
+        fcfg = frontend_config(cfg, self.log.ranges.shape[1], scan_spacing(self.log.odom))
         pts, mask, odo = self._inputs()
         ranges = self.log.ranges
         S = mask.shape[0]

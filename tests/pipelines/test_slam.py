@@ -44,8 +44,9 @@ def test_intel_prefix_relations_error(intel_run):
 
 def test_polish_on_the_sharp_field_lowers_the_relations_error(intel, intel_run):
     """The same prefix without the front end's polish (20 steps on the search field alone, the
-    configuration before it): measured 0.0292 m / 0.225 deg against the polished 0.0163 m /
-    0.171 deg on these 93 relations."""
+    configuration before it): measured 0.0253 m / 0.204 deg against the polished 0.0171 m /
+    0.186 deg on these 93 relations (before the search margin: 0.0292 / 0.225 against
+    0.0163 / 0.171)."""
     import dataclasses
 
     from jaxslam.registration.correlative import CorrelativeConfig
@@ -73,6 +74,68 @@ def test_config_errors():
         FrontEndConfig(polish_scale=1.5)
     with pytest.raises(ConfigError, match="polish_max_shift"):
         FrontEndConfig(polish_max_shift=0.0)
+    with pytest.raises(ConfigError, match="search_margin"):
+        FrontEndConfig(search_margin=-0.01)
+    with pytest.raises(ConfigError, match="search_gate"):
+        FrontEndConfig(search_gate=(0.02, 0.01))  # a gate needs the margin
+    with pytest.raises(ConfigError, match="search_gate"):
+        FrontEndConfig(search_margin=0.01, search_gate=(-0.02, 0.01))
+
+
+def test_sparse_logs_take_every_search():
+    """The prior's basin is kept (margin, gate) on dense logs only: the scans' spacing is the
+    median step of the odometry fields."""
+    from jaxslam.pipelines.slam import frontend_config, scan_spacing
+
+    odo = np.array([[0.0, 0.0, 0.0], [0.3, 0.4, 0.0], [0.3, 0.4, 1.0], [1.3, 0.4, 0.0]])
+    assert scan_spacing(odo) == pytest.approx(0.5)  # steps 0.5, 0, 1.0
+    assert scan_spacing(odo[:1]) == 0.0
+    cfg = SlamConfig()
+    dense, sparse = frontend_config(cfg, 180, 0.05), frontend_config(cfg, 180, 0.97)
+    assert dense.search_margin == cfg.frontend.search_margin > 0
+    assert dense.search_gate == cfg.frontend.search_gate
+    assert sparse.search_margin is None and sparse.search_gate is None
+    assert sparse.beams == dense.beams == 180
+
+
+def test_search_margin_and_gate_at_their_limits(intel):
+    """An infinite margin keeps the refinement from the prior: the poses equal a front end whose
+    search window is the prior alone. A gate of (0, 0) never skips a search: the poses equal
+    those without a gate. On real scans (Intel 300-359, the robot moving)."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from jaxslam.io.carmen import scans_to_points
+    from jaxslam.pipelines import _slam_frontend as F
+    from jaxslam.pipelines.slam import frontend_config
+    from jaxslam.registration.correlative import CorrelativeParams
+
+    log, _ = intel
+    pts, mask = scans_to_points(log, max_range=20.0)
+    s = slice(300, 360)
+    X = F.FrontEndInputs(jnp.asarray(pts[s]), jnp.asarray(mask[s]), jnp.asarray(log.odom[s]))
+    prm = CorrelativeParams.default(jnp.float64)
+    base = dataclasses.replace(frontend_config(SlamConfig(), pts.shape[1]), search_gate=None)
+
+    def poses(cfg):
+        return np.asarray(jax.jit(lambda x: F.run_sequence(x, prm, cfg).pose)(X))
+
+    one = dataclasses.replace(
+        base.matcher, linear_window=0.0, angular_window=0.0
+    )  # the search returns the prior
+    np.testing.assert_allclose(
+        poses(dataclasses.replace(base, search_margin=float("inf"))),
+        poses(dataclasses.replace(base, search_margin=None, matcher=one)),
+        rtol=0, atol=1e-9,
+    )  # fmt: skip
+    margin_only = poses(base)
+    np.testing.assert_allclose(
+        poses(dataclasses.replace(base, search_gate=(0.0, 0.0))), margin_only, rtol=0, atol=1e-9
+    )
+    # and the margin matters on these scans: without it the poses differ
+    always = poses(dataclasses.replace(base, search_margin=None))
+    assert np.max(np.abs(always - margin_only)) > 1e-6
 
 
 def test_slam_cli_ctrl_c_writes_every_output(intel_run, data_file, tmp_path, ctrl_c_at_update):

@@ -23,7 +23,7 @@ def test_sharded_batch_equals_unsharded_and_the_pipeline(data_file, on_forced_de
         jax.config.update("jax_enable_x64", True)
         from jax.sharding import Mesh
         from jaxslam.io.carmen import read_carmen, scans_to_points
-        from jaxslam.pipelines.slam import SlamConfig, frontend_config, run_slam
+        from jaxslam.pipelines.slam import SlamConfig, frontend_config, run_slam, scan_spacing
         from jaxslam.pipelines.slam_batch import frontend_batch
         from jaxslam.sim.odometry import noisy_odometry
         assert len(jax.devices()) == 4
@@ -33,7 +33,9 @@ def test_sharded_batch_equals_unsharded_and_the_pipeline(data_file, on_forced_de
         odo = np.stack([noisy_odometry(log.poses, seed=s) for s in range(4)])
         B = 4
         P, M = np.repeat(pts[None], B, 0), np.repeat(mask[None], B, 0)
-        fcfg = frontend_config(cfg, log.ranges.shape[1])
+        # ~1 m apart: as the pipeline, every search's pose taken (no margin)
+        fcfg = frontend_config(cfg, log.ranges.shape[1], scan_spacing(odo[0]))
+        assert fcfg.search_margin is None
         from jaxslam.registration.correlative import CorrelativeParams
         params = CorrelativeParams.default(np.float64)._replace(
             prior_translation=np.float64(3.0), prior_rotation=np.float64(3.0))
