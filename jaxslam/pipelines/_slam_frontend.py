@@ -61,7 +61,8 @@ class FrontEndConfig:
             this. A search that slides a scan a few centimetres along a corridor for a
             hair's better score is not taken, and a local map built from such slides fails
             (whole raw Intel at prior weights 0.499 / 0.5 / 0.501: 0.0235 / 0.0210 /
-            0.0607 m without it, 0.0198 / 0.0207 / 0.0199 m at 0.01).
+            0.0607 m without it, 0.0206 / 0.0201 / 0.0196 m at 0.01, 0.0198 / 0.0207 /
+            0.0199 m with the gate as well).
         search_gate: ``(metres, radians)``: with ``search_margin``, the search is skipped
             when the refinement from the prior moved the pose less than both (the prior's
             basin holds; Intel's first 1,000 scans: front end 2.3 -> 2.0 ms a scan).

@@ -143,6 +143,8 @@ class SlamConfig:
             raise ConfigError(f"loops must be one of {LOOP_MODES}, got {self.loops!r}")
         if self.backend not in ("jax", "gtsam"):
             raise ConfigError(f"backend must be 'jax' or 'gtsam', got {self.backend!r}")
+        if not self.sparse_spacing > 0:
+            raise ConfigError(f"sparse_spacing must be > 0 (m), got {self.sparse_spacing}")
         if self.chunk < 1 or self.optimize_every < 1:
             raise ConfigError("chunk and optimize_every must be >= 1")
         if len(self.prior_weights) != 2 or not all(

@@ -68,6 +68,8 @@ def test_config_errors():
         SlamConfig(odometry="imu")
     with pytest.raises(ConfigError):
         SlamConfig(backend="ceres")
+    with pytest.raises(ConfigError, match="sparse_spacing"):
+        SlamConfig(sparse_spacing=0.0)
     from jaxslam.pipelines._slam_frontend import FrontEndConfig
 
     with pytest.raises(ConfigError, match="polish_scale"):
